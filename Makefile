@@ -1,0 +1,34 @@
+# Two commands on a fresh machine:  `make demo` (set up, plan and track the robot maze, write plots)
+# and `make test` (set up, run the tests).  Both create .venv when it is missing.
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+# torch first and pinned: the CPU wheel on local disk; anything else pulls a multi-GB CUDA build
+TORCH   := torch==2.13.0
+
+.PHONY: setup demo car-demo test bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet $(TORCH)
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/rrtguard plan-and-track maps/robot_maze.toml --out runs/robot
+
+car-demo: $(STAMP)
+	$(BIN)/rrtguard plan-and-track maps/car_maze.toml --out runs/car
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/guard_speed.py
+
+clean:
+	rm -rf $(VENV) runs build *.egg-info
