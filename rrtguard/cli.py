@@ -1,0 +1,341 @@
+"""The ``rrtguard`` command.
+
+    rrtguard plan-and-track MAP [--out DIR] [--seed N] [--disturbance uniform|corners] [--max-steps N] [--model FILE]
+    rrtguard train car --out FILE [--samples N] [--epochs N] [--seed N]
+    rrtguard campaign MAP [MAP ...] --seeds N --disturbance uniform,corners,adversarial --out DIR
+             [--workers K] [--scheduler ADDRESS] [--max-steps N]
+
+Bad input (a malformed map, a wrong network) gives one line ``rrtguard: error: ...`` and exit code 2,
+before anything is written.  A run that does not reach the goal exits with 1.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class InputError(Exception):
+    """Bad input from the user: printed as one line, exit code 2."""
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _json(path: Path, obj) -> None:
+    _write_atomic(path, json.dumps(obj, indent=1, allow_nan=False, default=_np_default) + "\n")
+
+
+def _np_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _load_inputs(args):
+    """Everything the user gave us, validated, before any output is written."""
+    from .model import ReluMLP
+    from .scenario import load_scenario
+    from .systems import SYSTEMS
+
+    try:
+        scenario = load_scenario(args.map)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    model, eps_x = None, None
+    if args.model is not None:
+        try:
+            model, extras = _load_model_file(args.model)
+            system = SYSTEMS[scenario.system]
+            model.check_io(system.n_x, system.n_u, where=f"{args.model}")
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+        if "eps_x" in extras:
+            try:
+                from .boxes import as_vector
+
+                eps_x = as_vector(extras["eps_x"], f"{args.model}: eps_x", system.n_x, nonneg=True)
+            except ValueError as exc:
+                raise InputError(str(exc)) from None
+    return scenario, model, eps_x
+
+
+def _load_model_file(path) -> tuple:
+    """An .npz network (``ReluMLP.load_with_extras``) or a ``torch.save``d ``torch.nn.Sequential`` (.pt/.pth)
+    of Linear and ReLU layers; any problem is a ValueError naming the file."""
+    from .model import ReluMLP
+
+    path = Path(path)
+    if path.suffix.lower() not in (".pt", ".pth"):
+        return ReluMLP.load_with_extras(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such model file")
+    import torch
+    import torch.nn as nn
+
+    # weights_only: no arbitrary pickled code runs; the allow-list lets common non-ReLU layers load so
+    # that from_torch can name them instead of failing inside the unpickler
+    allowed = [nn.Sequential, nn.Linear, nn.ReLU, nn.Tanh, nn.Sigmoid, nn.LeakyReLU, nn.GELU, nn.ELU,
+               nn.Softplus, nn.SiLU, nn.Identity, nn.Dropout, nn.Flatten]
+    try:
+        with torch.serialization.safe_globals(allowed):
+            obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # UnpicklingError, RuntimeError (truncated zip), EOFError ...
+        import re
+
+        text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc))
+        unknown = re.search(r"Unsupported global: GLOBAL ([\w.]+)", text)
+        cause = (f"it contains {unknown.group(1)}; only Linear and ReLU layers are supported" if unknown else
+                 f"{type(exc).__name__}: {' '.join(text.split())[:120]}")
+        raise ValueError(f"{path}: not a torch.nn.Sequential of Linear and ReLU layers saved with torch.save "
+                         f"({cause})") from None
+    if not isinstance(obj, nn.Module):
+        raise ValueError(f"{path}: holds a {type(obj).__name__}, expected a whole torch.nn.Sequential "
+                         f"(torch.save(model), not its state_dict)")
+    return ReluMLP.from_torch(obj, name=str(path)), {}
+
+
+def cmd_plan_and_track(args) -> int:
+    from tqdm import tqdm
+
+    scenario, model, eps_x = _load_inputs(args)
+    from .planning.rrt import PlanningError, plan
+    from .plotting import plot_plan, plot_track
+    from .tracking import make_setup, track
+
+    try:
+        setup = make_setup(scenario, model=model, eps_x=eps_x)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"rrtguard: {scenario.name}: {scenario.system}, {len(scenario.obstacles)} obstacles, "
+          f"net {setup.model}, eps_x {np.round(setup.eps_x, 4).tolist()}")
+    setup.model.save(out / "model.npz", eps_x=setup.eps_x)
+
+    t0 = time.perf_counter()
+    try:
+        result = plan(scenario, setup.model, seed=args.seed, time_limit=args.plan_time)
+    except PlanningError as exc:
+        summary = {"system": scenario.system, "map": str(scenario.path), "reached_goal": False, "status": "no_plan",
+                   "message": str(exc), "steps": 0, "collisions": 0, "box_escapes": 0, "infeasible_steps": 0,
+                   "guard_ms": None, "plan_s": time.perf_counter() - t0, "tree_nodes": 0, "path_waypoints": 0}
+        _json(out / "summary.json", summary)
+        print(f"rrtguard: planning failed: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    plan_s = time.perf_counter() - t0
+    _json(out / "plan.json", result.to_json())
+    plot_plan(scenario, result, out / "plan.png")
+    print(f"rrtguard: planned in {plan_s:.2f} s: {result.n_nodes} tree nodes, "
+          f"{len(result.reference)} waypoints, l1 length {result.path_length_l1:.2f}")
+
+    guard = setup.make_guard()
+    bar = tqdm(total=len(result.reference), desc="tracking", unit="wp", leave=False, disable=args.quiet)
+    popped = [0]
+
+    def progress(k, left):
+        done = len(result.reference) - left
+        if done > popped[0]:
+            bar.update(done - popped[0])
+            popped[0] = done
+        bar.set_postfix(step=k)
+
+    adversary = None
+    if args.disturbance == "adversarial":
+        from .adversary import Adversary
+
+        adversary = Adversary(setup)
+    tr = track(setup, result.reference, seed=args.seed, disturbance=args.disturbance, max_steps=args.max_steps,
+               guard=guard, progress=progress, adversary=adversary)
+    bar.close()
+    summary = {"system": scenario.system, "map": str(scenario.path), "reached_goal": tr.reached_goal,
+               "status": tr.status, "message": tr.message, "steps": tr.steps, "collisions": tr.collisions,
+               "box_escapes": tr.box_escapes, "infeasible_steps": tr.infeasible_steps,
+               "guard_ms": {k: v for k, v in tr.guard_ms_stats().items() if k in ("median", "p90", "max")},
+               "plan_s": plan_s, "tree_nodes": result.n_nodes, "path_waypoints": len(result.reference),
+               "min_clearance": tr.min_clearance, "seed": args.seed, "disturbance": args.disturbance,
+               "encoding": setup.encoding, "guard_binaries": guard.last_n_binaries if hasattr(guard, "last_n_binaries") else None}
+    if setup.body is not None:
+        summary["body_outline"] = setup.body.outline().tolist()
+    _json(out / "trace.json", tr.records)
+    _json(out / "summary.json", summary)
+    plot_track(setup, result, tr, out / "track.png")
+    g = summary["guard_ms"]
+    print(f"rrtguard: {tr.status}: {tr.message}; collisions {tr.collisions}, box escapes {tr.box_escapes}, "
+          f"guard {g['median']:.2f} ms median / {g['p90']:.2f} ms p90; wrote {out}/")
+    return EXIT_OK if tr.reached_goal else EXIT_FAILED
+
+
+def _modes(text: str) -> list[str]:
+    from .campaign import MODES
+
+    modes = [m.strip() for m in text.split(",")]
+    for m in modes:
+        if m not in MODES:
+            raise InputError(f"--disturbance: unknown mode {m!r} in {text!r} (choose from {', '.join(MODES)}, "
+                             f"comma separated)")
+    if len(set(modes)) != len(modes):
+        raise InputError(f"--disturbance: a mode is repeated in {text!r}")
+    return modes
+
+
+def cmd_campaign(args) -> int:
+    from .campaign import RunLog, run_campaign
+    from .scenario import load_scenario
+
+    modes = _modes(args.disturbance)
+    if args.seeds < 1:
+        raise InputError(f"--seeds must be >= 1, got {args.seeds}")
+    if args.workers < 1:
+        raise InputError(f"--workers must be >= 1, got {args.workers}")
+    if not args.plan_time > 0 or not np.isfinite(args.plan_time):
+        raise InputError(f"--plan-time must be a finite number > 0, got {args.plan_time}")
+    for m in args.maps:  # every map is checked before anything runs or is written
+        try:
+            load_scenario(m)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    try:
+        RunLog(out / "runs.jsonl").read()
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    if args.scheduler is not None:
+        try:
+            import dask.distributed  # noqa: F401
+        except ImportError:
+            raise InputError("--scheduler needs dask.distributed: pip install 'rrtguard[cluster]'") from None
+    s = run_campaign(args.maps, range(args.seeds), modes, out, workers=args.workers, scheduler=args.scheduler,
+                     max_steps=args.max_steps, plan_time=args.plan_time, progress=not args.quiet)
+    rate = f", {s['runs_per_minute']:.1f} runs/min" if s["runs_per_minute"] else ""
+    gm = "-" if s["guard_ms_median"] is None else f"{s['guard_ms_median']:.2f}"
+    gp = "-" if s["guard_ms_p99"] is None else f"{s['guard_ms_p99']:.2f}"
+    print(f"rrtguard: campaign: {s['runs']} runs ({s['executed']} run now, {s['skipped']} already done{rate}), "
+          f"{s['steps']} steps; reached {s['reached']}, stuck {s['stuck']}, step limit {s['step_limit']}, "
+          f"no plan {s['no_plan']}, errors {s['errors']}; collisions {s['collisions']}, box escapes "
+          f"{s['box_escapes']}; guard {gm} ms median / {gp} ms p99; wrote {out}/")
+    unsafe = s["collisions"] + s["box_escapes"] + s["errors"]
+    return EXIT_OK if unsafe == 0 else EXIT_FAILED
+
+
+def cmd_train(args) -> int:
+    if args.system != "car":
+        raise InputError(f"train: only the car has a learned model (the robot's net is hand-built), got {args.system!r}")
+    out = Path(args.out)
+    if not out.parent.exists():
+        raise InputError(f"--out {out}: folder {out.parent} does not exist")
+    from .training import save_car_model, train_car_model
+
+    res = train_car_model(n_train=args.samples, epochs=args.epochs, seed=args.seed, progress=not args.quiet)
+    save_car_model(res, out)
+    print(f"rrtguard: wrote {out}: eps_x = {np.round(res.eps_x, 5).tolist()} "
+          f"(empirical train max {np.round(res.eps_x_train, 5).tolist()}, test max {np.round(res.eps_x_test, 5).tolist()})")
+    return EXIT_OK
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, no usage dump on stderr noise
+        self.exit(EXIT_BAD_INPUT, f"rrtguard: error: {message} (see rrtguard --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="rrtguard", description=(
+        "Plan with a reachability-guided RRT through a ReLU-network model, then track the path with a MILP safety "
+        "guard that certifies, every step, that the next state stays inside the state box and outside every "
+        "obstacle despite model error (eps_x), measurement noise (eps_y) and actuator disturbance (eps_u)."),
+        epilog="Examples:\n  rrtguard plan-and-track maps/robot_maze.toml --out runs/robot\n"
+               "  rrtguard plan-and-track maps/car_maze.toml --out runs/car --disturbance corners\n"
+               "  rrtguard train car --out car.npz\n"
+               "  rrtguard campaign maps/robot_maze.toml maps/car_maze.toml --seeds 10 --workers 2 --out runs/campaign",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    pt = sub.add_parser("plan-and-track", help="plan a reference path on a map and track it with the safety guard",
+                        description="Plan a reference path on MAP with the reachability-guided RRT (Dijkstra picks the "
+                        "l1-shortest path in the tree), then track it in closed loop: each step the MILP guard picks "
+                        "the control whose certified next-state box is safe and closest to the waypoint. Writes "
+                        "summary.json, trace.json, plan.json, model.npz, plan.png and track.png to DIR. Exit code 0 "
+                        "when the goal is reached, 1 when the run is stuck, hits the step limit or cannot plan, 2 on bad input.")
+    pt.add_argument("map", help="TOML map file (see maps/robot_maze.toml)")
+    pt.add_argument("--out", default="runs/latest", metavar="DIR", help="output folder (default: runs/latest)")
+    pt.add_argument("--seed", type=int, default=0, help="seed of the planner and the disturbances (default 0)")
+    pt.add_argument("--disturbance", choices=["uniform", "corners", "adversarial"], default="uniform",
+                    help="how noise, actuator disturbance and model error are drawn within their bounds: uniform "
+                         "in the box, corners (each component at +-eps, the worst case for boxes), or "
+                         "adversarial (each step the choice that pushes the true state toward the certified "
+                         "box's corner nearest an obstacle)")
+    pt.add_argument("--max-steps", type=int, default=3000, metavar="N", help="step limit of the loop (default 3000)")
+    pt.add_argument("--model", metavar="FILE", help=".npz network (arrays W0, b0, W1, b1, ..., optional eps_x) "
+                    "or a .pt file holding a torch.save'd torch.nn.Sequential of Linear and ReLU layers, "
+                    "replacing the system's default one; its input/output sizes are checked against the map")
+    pt.add_argument("--plan-time", type=float, default=60.0, metavar="S", help="planner time limit in seconds (default 60)")
+    pt.set_defaults(func=cmd_plan_and_track)
+
+    tr = sub.add_parser("train", help="train the car's 8-4 ReLU network and bound its error eps_x",
+                        description="Sample transitions of the kinematic car over X x U, train an 8-4 ReLU network "
+                        "with PyTorch, and bound its error eps_x over all of X x U; writes an .npz model with eps_x.")
+    tr.add_argument("system", choices=["car", "robot"], help="which system (only car has a learned model)")
+    tr.add_argument("--out", required=True, metavar="FILE", help="where to write the .npz model")
+    tr.add_argument("--samples", type=int, default=200_000, help="training samples (default 200000)")
+    tr.add_argument("--epochs", type=int, default=300, help="training epochs (default 300)")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.set_defaults(func=cmd_train)
+
+    ca = sub.add_parser("campaign", help="many closed-loop runs (map x seed x disturbance mode), resumable",
+                        description="Run every MAP x seed x disturbance mode as an independent closed-loop run "
+                        "(plan with that seed, then track), locally in a process pool or on a Dask cluster. "
+                        "Each finished run is appended to DIR/runs.jsonl at once; rerunning the same command "
+                        "skips finished runs. Writes DIR/campaign.json (aggregates) and DIR/campaign.png. Exit "
+                        "code 0 when no run collided, left its certified box or crashed; 1 otherwise; 2 on bad input.")
+    ca.add_argument("maps", nargs="+", metavar="MAP", help="TOML map files")
+    ca.add_argument("--seeds", type=int, default=3, metavar="N", help="seeds 0..N-1 per map and mode (default 3)")
+    ca.add_argument("--disturbance", default="uniform,corners,adversarial", metavar="MODES",
+                    help="comma-separated modes from uniform, corners, adversarial (default: all three)")
+    ca.add_argument("--workers", type=int, default=1, metavar="K",
+                    help="local worker processes (default 1: in this process)")
+    ca.add_argument("--scheduler", metavar="ADDRESS", help="run on the Dask cluster whose scheduler is at "
+                    "ADDRESS (e.g. tcp://host:8786) instead of locally; needs the 'cluster' extra")
+    ca.add_argument("--out", default="runs/campaign", metavar="DIR", help="output folder (default runs/campaign)")
+    ca.add_argument("--max-steps", type=int, default=3000, metavar="N", help="step limit per run (default 3000)")
+    ca.add_argument("--plan-time", type=float, default=60.0, metavar="S", help="planner time limit per run (default 60)")
+    ca.set_defaults(func=cmd_campaign)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "command", None):
+        parser.print_help()
+        return EXIT_BAD_INPUT
+    for name in ("max_steps", "samples", "epochs"):
+        if getattr(args, name, 1) is not None and getattr(args, name, 1) < 1:
+            print(f"rrtguard: error: --{name.replace('_', '-')} must be >= 1", file=sys.stderr)
+            return EXIT_BAD_INPUT
+    try:
+        return args.func(args)
+    except InputError as exc:
+        print(f"rrtguard: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("rrtguard: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,99 @@
+"""The rrtguard command (issue 4): files written and parse; bad input gives one line and exit code 2."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from rrtguard.cli import main
+from rrtguard.model import ReluMLP
+
+
+def run_cli(*args):
+    p = subprocess.run([sys.executable, "-m", "rrtguard.cli", "--quiet", *map(str, args)], capture_output=True, text=True)
+    return p.returncode, p.stdout, p.stderr
+
+
+def test_plan_and_track_writes_every_file(tmp_path):
+    out = tmp_path / "run"
+    code, stdout, stderr = run_cli("plan-and-track", "maps/robot_maze.toml", "--out", out, "--seed", 2,
+                                   "--disturbance", "corners")
+    assert code == 0, stderr
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("system", "reached_goal", "status", "steps", "collisions", "box_escapes", "infeasible_steps",
+                "guard_ms", "plan_s", "tree_nodes", "path_waypoints"):
+        assert key in summary, key
+    assert summary["status"] == "reached" and summary["reached_goal"] and summary["collisions"] == 0
+    assert set(summary["guard_ms"]) == {"median", "p90", "max"}
+    trace = json.loads((out / "trace.json").read_text())
+    assert len(trace) == summary["steps"]
+    for key in ("k", "x", "y", "eps_y", "x_ref", "u_cmd", "u_applied", "box_lower", "box_upper", "x_next"):
+        assert key in trace[0], key
+    plan = json.loads((out / "plan.json").read_text())
+    for key in ("nodes", "edges", "controls", "path", "reference"):
+        assert key in plan, key
+    assert len(plan["edges"]) == len(plan["controls"]) == len(plan["nodes"]) - 1
+    assert summary["tree_nodes"] == len(plan["nodes"]) and summary["path_waypoints"] == len(plan["reference"])
+    # anyone can recompute every box from model.npz: check a few steps with plain interval arithmetic
+    model = ReluMLP.load(out / "model.npz")
+    eps_x, eps_u = np.full(2, 0.05), np.full(2, 0.05)
+    for r in trace[:: max(1, len(trace) // 10)]:
+        y, ey, u = np.array(r["y"]), np.array(r["eps_y"]), np.array(r["u_cmd"])
+        lo = np.r_[np.maximum(y - ey, -1), np.maximum(u - eps_u, -0.25)]
+        hi = np.r_[np.minimum(y + ey, 10), np.minimum(u + eps_u, 0.25)]
+        a, b = model.output_bounds(lo, hi)
+        assert np.allclose(a - eps_x, r["box_lower"], atol=1e-9) and np.allclose(b + eps_x, r["box_upper"], atol=1e-9)
+    for png in ("plan.png", "track.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("content,needle", [
+    ("system = 'robot'\n[bounds\n", "robot_bad.toml"),
+    ("system = 'boat'\n", "system"),
+])
+def test_bad_map_one_line_exit_2(tmp_path, content, needle):
+    bad = tmp_path / "robot_bad.toml"
+    bad.write_text(content)
+    out = tmp_path / "out"
+    code, stdout, stderr = run_cli("plan-and-track", bad, "--out", out)
+    assert code == 2
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("rrtguard: error:") and needle in lines[0], stderr
+    assert "Traceback" not in stderr
+    assert not out.exists(), "bad input must leave nothing written"
+
+
+def test_missing_map_exit_2(tmp_path):
+    code, _, stderr = run_cli("plan-and-track", tmp_path / "nope.toml", "--out", tmp_path / "o")
+    assert code == 2 and "nope.toml" in stderr and len(stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_wrong_model_shape_exit_2(tmp_path):
+    m = ReluMLP([(np.ones((3, 5)), np.zeros(3)), (np.ones((3, 3)), np.zeros(3))])
+    m.save(tmp_path / "m.npz")
+    code, _, stderr = run_cli("plan-and-track", "maps/robot_maze.toml", "--model", tmp_path / "m.npz",
+                              "--out", tmp_path / "o")
+    assert code == 2 and "m.npz" in stderr and "inputs" in stderr and "Traceback" not in stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_nan_model_exit_2(tmp_path):
+    np.savez(tmp_path / "nan.npz", W0=np.full((2, 4), np.nan), b0=np.zeros(2))
+    code, _, stderr = run_cli("plan-and-track", "maps/robot_maze.toml", "--model", tmp_path / "nan.npz",
+                              "--out", tmp_path / "o")
+    assert code == 2 and "NaN" in stderr and "Traceback" not in stderr
+
+
+def test_help_explains():
+    code, stdout, _ = run_cli("--help")
+    assert code == 0 and "plan-and-track" in stdout and "safety guard" in stdout
+    code, stdout, _ = run_cli("plan-and-track", "--help")
+    assert code == 0 and "--disturbance" in stdout and "corners" in stdout and "--model" in stdout
+
+
+def test_bad_arguments_exit_2(tmp_path):
+    assert main(["plan-and-track", "maps/robot_maze.toml", "--max-steps", "0", "--out", str(tmp_path / "o")]) == 2
+    code, _, stderr = run_cli("plan-and-track", "maps/robot_maze.toml", "--disturbance", "gale")
+    assert code == 2 and "gale" in stderr

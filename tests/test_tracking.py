@@ -1,0 +1,98 @@
+"""The closed loop (issue 4): goal reached, no collision, every true next state inside its certified box."""
+import numpy as np
+import pytest
+
+from rrtguard.boxes import Box
+from rrtguard.scenario import Scenario, load_scenario
+from rrtguard.tracking import make_setup, track
+
+ROBOT_MAZE = "maps/robot_maze.toml"
+
+
+@pytest.fixture(scope="module")
+def robot_plan():
+    from rrtguard.planning.rrt import plan
+
+    sc = load_scenario(ROBOT_MAZE)
+    setup = make_setup(sc)
+    return sc, setup, plan(sc, setup.model, seed=1)
+
+
+def _check_run(setup, tr):
+    sc = setup.scenario
+    assert tr.records, "no step was applied"
+    for r in tr.records:
+        box = Box(r["box_lower"], r["box_upper"])
+        x_next = np.asarray(r["x_next"])
+        assert box.contains(x_next), f"step {r['k']}: true state {x_next} outside its certified box {box}"
+        assert sc.state_box.contains_box(box), f"step {r['k']}: box {box} leaves X"
+        for o in setup.guard_obstacles:
+            assert box.is_disjoint(o), f"step {r['k']}: certified box {box} meets obstacle {o}"
+        assert not setup.collides(x_next)
+        u = np.asarray(r["u_applied"])
+        assert sc.control_box.contains(u)
+    # consecutive records chain: each step starts where the last one ended
+    for a, b in zip(tr.records, tr.records[1:]):
+        assert np.array_equal(a["x_next"], b["x"])
+
+
+@pytest.mark.parametrize("mode", ["uniform", "corners"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_robot_maze_closed_loop(robot_plan, mode, seed):
+    sc, setup, result = robot_plan
+    tr = track(setup, result.reference, seed=seed, disturbance=mode, max_steps=3000)
+    assert tr.status == "reached", tr.message
+    assert tr.reached_goal and tr.collisions == 0 and tr.box_escapes == 0
+    _check_run(setup, tr)
+    last = tr.records[-1]
+    assert Box(last["box_lower"], last["box_upper"]).project([0, 1]).contains(sc.goal)
+
+
+def _corridor_scenario(width):
+    """A vertical corridor of the given width around x = 4.6; everything else is wall."""
+    c = 4.6
+    obstacles = [Box([-1, -1], [c - width / 2, 10]), Box([c + width / 2, -1], [10, 10])]
+    return Scenario(path=None, system="robot", state_box=Box([-1, -1], [10, 10]),
+                    control_box=Box([-0.25, -0.25], [0.25, 0.25]), eps_x=np.full(2, 0.05), eps_y=np.full(2, 0.05),
+                    eps_u=np.full(2, 0.05), start=np.array([c, 1.0]), goal=np.array([c, 9.0]), obstacles=obstacles)
+
+
+def test_too_narrow_corridor_is_stuck_and_applies_nothing():
+    # the certified box is 0.3 wide, the corridor 0.25: no control can ever be certified
+    sc = _corridor_scenario(0.25)
+    setup = make_setup(sc)
+    ref = np.array([[4.6, y] for y in np.linspace(1.5, 9.0, 16)])
+    tr = track(setup, ref, seed=0, max_steps=50, retries=2)
+    assert tr.status == "stuck" and not tr.reached_goal
+    assert tr.records == [] and tr.steps == 0 and tr.collisions == 0
+    assert tr.infeasible_steps == 3  # first try + 2 re-measurements
+    assert "no certified control" in tr.message
+
+
+def test_wide_enough_corridor_is_tracked():
+    sc = _corridor_scenario(0.6)
+    setup = make_setup(sc)
+    ref = np.array([[4.6, y] for y in np.linspace(1.2, 9.0, 40)])
+    tr = track(setup, ref, seed=3, disturbance="corners", max_steps=400)
+    assert tr.status == "reached", tr.message
+    _check_run(setup, tr)
+
+
+def test_closed_route_never_collides():
+    """The only route is walled off: the planner fails cleanly or the loop ends without a collision."""
+    from rrtguard.planning.rrt import PlanningError, plan
+
+    sc = _corridor_scenario(0.6)
+    wall = Box([-1, 5.0], [10, 5.5])
+    sc = Scenario(**{**sc.__dict__, "obstacles": sc.obstacles + [wall]})
+    setup = make_setup(sc)
+    try:
+        result = plan(sc, setup.model, seed=0, time_limit=3.0)
+    except PlanningError as exc:
+        assert str(exc)
+        ref = np.array([[4.6, y] for y in np.linspace(1.2, 9.0, 40)])  # a straight line through the wall
+    else:  # pragma: no cover - a plan through a closed wall would be a planner bug
+        pytest.fail(f"planned through a closed wall: {result.reference}")
+    tr = track(setup, ref, seed=0, max_steps=150)
+    assert tr.status in ("stuck", "step_limit") and tr.collisions == 0 and tr.box_escapes == 0
+    _check_run(setup, tr) if tr.records else None
