@@ -1,10 +1,15 @@
 """A validated scenario: one TOML map file -> boxes, uncertainty bounds, task, obstacles, beacons.
 
-(The loader ``load_scenario`` is being written; the dataclass below is the contract every other module
-codes against.)
+The sets are those of the paper's problem (eq. safeOptProblem): the state box X and control box U,
+the uncertainty hypercubes W_x, W_y, W_u of eq. (bound_cube) given by their half-widths eps_x, eps_y,
+eps_u, and the unsafe set X_u = union of boxes X_u^(i) (eq. x_unsafe_set), here planar (x, y) boxes.
+``load_scenario`` reads the schema of ``maps/*.toml``; every problem is a ``ScenarioError`` whose message
+names the file, the table and the field.  Plain numpy and tomllib; no solver is imported here.
 """
 from __future__ import annotations
 
+import math
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -12,7 +17,7 @@ import numpy as np
 
 from .boxes import Box
 
-__all__ = ["Scenario", "ScenarioError", "load_scenario"]
+__all__ = ["Scenario", "ScenarioError", "load_scenario", "SYSTEM_DIMS", "PLANNER_KEYS"]
 
 
 class ScenarioError(ValueError):
@@ -32,6 +37,7 @@ class Scenario:
     goal: np.ndarray             # goal position (x, y) in the plane
     obstacles: list[Box] = field(default_factory=list)   # planar (x, y) boxes, clipped to X
     beacons: np.ndarray | None = None                    # (K, 2) beacon positions for the car, or None
+    planner: dict = field(default_factory=dict)          # optional [planner] options (see PLANNER_KEYS)
 
     @property
     def name(self) -> str:
@@ -47,3 +53,246 @@ class Scenario:
         extra_lo = self.state_box.lower[2:]
         extra_hi = self.state_box.upper[2:]
         return [Box(np.r_[o.lower, extra_lo], np.r_[o.upper, extra_hi]) for o in self.obstacles]
+
+
+#: (n_x, n_u) of each system
+SYSTEM_DIMS = {"robot": (2, 2), "car": (3, 2)}
+
+#: optional [planner] keys: name -> (kind, description); kind "pos" = number > 0, "nonneg" = number >= 0,
+#: "prob" = number in [0, 1], "count" = integer >= 1, "bool" = true / false
+PLANNER_KEYS = {
+    "clearance": ("nonneg", "distance every tree node keeps from obstacles and the border of X"),
+    "goal_tolerance": ("pos", "l1 distance at which a reachable point counts as the goal"),
+    "time_limit": ("pos", "planning time limit in seconds"),
+    "max_nodes": ("count", "tree size limit"),
+    "goal_bias": ("prob", "probability that a sample is the goal itself"),
+    "extend": ("count", "steps a sample may extend the tree toward it"),
+    "heading_weight": ("nonneg", "weight of the heading in the planner's l1 metric (the car; m per rad)"),
+    "body": ("bool", "the car: every tree node's whole body keeps the clearance from the obstacles"),
+    "body_bins": ("count", "the car: heading bins of the body-grown obstacles used by the planner"),
+}
+
+_TABLES = {  # top-level name -> (kind, allowed keys); kind "table", "array" (of tables) or "value"
+    "system": ("value", None),
+    "name": ("value", None),
+    "description": ("value", None),
+    "bounds": ("table", {"state_lower", "state_upper", "control_lower", "control_upper"}),
+    "uncertainty": ("table", {"eps_x", "eps_y", "eps_u"}),
+    "task": ("table", {"start", "goal"}),
+    "obstacles": ("array", {"lower", "upper"}),
+    "beacons": ("array", {"position"}),
+    "planner": ("table", set(PLANNER_KEYS)),
+}
+
+
+class _Ctx:
+    """Builds error messages of the form ``file: [table] field: problem``."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def err(self, where: str, msg: str) -> ScenarioError:
+        return ScenarioError(f"{self.path}: {where}: {msg}" if where else f"{self.path}: {msg}")
+
+
+def _fmt(value) -> str:
+    s = repr(value)
+    return s if len(s) <= 80 else s[:77] + "..."
+
+
+def _vector(ctx: _Ctx, where: str, value, n: int) -> np.ndarray:
+    """A list of exactly n finite numbers (TOML ints or floats, never booleans)."""
+    if not isinstance(value, list):
+        raise ctx.err(where, f"expected a list of {n} numbers, got {_fmt(value)}")
+    if len(value) != n:
+        raise ctx.err(where, f"expected {n} numbers, got {len(value)}: {_fmt(value)}")
+    out = np.empty(n)
+    for i, v in enumerate(value):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ctx.err(where, f"entry {i} must be a number, got {_fmt(v)}")
+        try:
+            f = float(v)
+        except OverflowError:  # a TOML integer beyond the float range
+            raise ctx.err(where, f"entry {i} is too large, got {_fmt(v)}") from None
+        if not math.isfinite(f):
+            raise ctx.err(where, f"every number must be finite, got {_fmt(value)}")
+        out[i] = f
+    out.setflags(write=False)
+    return out
+
+
+def _number(ctx: _Ctx, where: str, value, kind: str) -> float | int | bool:
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ctx.err(where, f"expected true or false, got {_fmt(value)}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ctx.err(where, f"expected a number, got {_fmt(value)}")
+    if kind == "count":
+        if not isinstance(value, int) or value < 1:
+            raise ctx.err(where, f"must be an integer >= 1, got {_fmt(value)}")
+        return int(value)
+    try:
+        f = float(value)
+    except OverflowError:
+        raise ctx.err(where, f"too large, got {_fmt(value)}") from None
+    if not math.isfinite(f):
+        raise ctx.err(where, f"must be finite, got {_fmt(value)}")
+    if kind == "pos" and not f > 0:
+        raise ctx.err(where, f"must be > 0, got {_fmt(value)}")
+    if kind == "nonneg" and not f >= 0:
+        raise ctx.err(where, f"must be >= 0, got {_fmt(value)}")
+    if kind == "prob" and not 0 <= f <= 1:
+        raise ctx.err(where, f"must be in [0, 1], got {_fmt(value)}")
+    return f
+
+
+def _box(ctx: _Ctx, table: str, lo_key: str, hi_key: str, lo, hi, strict: bool = False) -> Box:
+    bad = np.flatnonzero(lo >= hi) if strict else np.flatnonzero(lo > hi)
+    if bad.size:
+        j = int(bad[0])
+        rel = ">=" if strict else ">"
+        raise ctx.err(f"{table} {lo_key}", f"{lo_key}[{j}] = {lo[j]} {rel} {hi_key}[{j}] = {hi[j]}"
+                      + (" (the box must have positive width)" if strict else ""))
+    return Box(lo, hi)
+
+
+def _table(ctx: _Ctx, doc: dict, name: str, required: bool) -> dict | None:
+    if name not in doc:
+        if required:
+            raise ctx.err(f"[{name}]", "missing table")
+        return None
+    t = doc[name]
+    if not isinstance(t, dict):
+        raise ctx.err(f"[{name}]", f"expected a table, got {_fmt(t)}")
+    allowed = _TABLES[name][1]
+    for k in t:
+        if k not in allowed:
+            raise ctx.err(f"[{name}] {k}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
+    return t
+
+
+def _array(ctx: _Ctx, doc: dict, name: str) -> list[dict]:
+    if name not in doc:
+        return []
+    arr = doc[name]
+    if not isinstance(arr, list) or not all(isinstance(t, dict) for t in arr):
+        raise ctx.err(f"[[{name}]]", f"expected an array of tables ([[{name}]] blocks), got {_fmt(arr)}")
+    allowed = _TABLES[name][1]
+    for i, t in enumerate(arr):
+        for k in t:
+            if k not in allowed:
+                raise ctx.err(f"[[{name}]] #{i + 1} {k}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
+        for k in sorted(allowed):
+            if k not in t:
+                raise ctx.err(f"[[{name}]] #{i + 1} {k}", "missing key")
+    return arr
+
+
+def _get(ctx: _Ctx, table: dict, tname: str, key: str, n: int, required: bool = True) -> np.ndarray | None:
+    if key not in table:
+        if required:
+            raise ctx.err(f"[{tname}] {key}", "missing key")
+        return None
+    return _vector(ctx, f"[{tname}] {key}", table[key], n)
+
+
+def load_scenario(path) -> Scenario:
+    """Read and validate a TOML map file (schema in ``maps/robot_maze.toml``); raise ``ScenarioError`` on bad input.
+
+    Obstacles reaching past X are clipped to it (walls at the border are normal); an obstacle entirely
+    outside X, a start or goal outside X or inside a (closed) obstacle, and every malformed field are errors.
+    """
+    path = Path(path)
+    ctx = _Ctx(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise ctx.err("", "no such map file") from None
+    except OSError as exc:
+        raise ctx.err("", f"cannot read the map file ({exc.strerror or exc})") from None
+    try:
+        doc = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ctx.err("", f"not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ctx.err("", f"not valid TOML ({exc})") from None
+    return scenario_from_dict(doc, path)
+
+
+def scenario_from_dict(doc: dict, path=None) -> Scenario:
+    """Validate an already-parsed map (the dict ``tomllib`` gives); ``path`` only names the source in errors."""
+    ctx = _Ctx(Path(path) if path is not None else Path("<map>"))
+    for k, v in doc.items():
+        if k not in _TABLES:
+            raise ctx.err(f"[{k}]", f"unknown top-level {'table' if isinstance(v, (dict, list)) else 'key'} "
+                          f"(allowed: {', '.join(sorted(_TABLES))})")
+    # -- system
+    if "system" not in doc:
+        raise ctx.err("system", "missing key (system = \"robot\" or \"car\")")
+    system = doc["system"]
+    if not isinstance(system, str) or system not in SYSTEM_DIMS:
+        raise ctx.err("system", f"unknown system {_fmt(system)} (choose from {', '.join(map(repr, SYSTEM_DIMS))})")
+    for k in ("name", "description"):
+        if k in doc and not isinstance(doc[k], str):
+            raise ctx.err(k, f"expected a string, got {_fmt(doc[k])}")
+    n_x, n_u = SYSTEM_DIMS[system]
+
+    # -- [bounds]
+    b = _table(ctx, doc, "bounds", True)
+    xs = _box(ctx, "[bounds]", "state_lower", "state_upper", _get(ctx, b, "bounds", "state_lower", n_x),
+              _get(ctx, b, "bounds", "state_upper", n_x), strict=True)
+    us = _box(ctx, "[bounds]", "control_lower", "control_upper", _get(ctx, b, "bounds", "control_lower", n_u),
+              _get(ctx, b, "bounds", "control_upper", n_u))
+    plane = xs.project([0, 1])
+
+    # -- [uncertainty]: the robot needs every bound; the car may leave eps_x / eps_y to the model / localization
+    t = _table(ctx, doc, "uncertainty", True)
+    need = system == "robot"
+    eps = {}
+    for key, n, req in (("eps_x", n_x, need), ("eps_y", n_x, need), ("eps_u", n_u, True)):
+        v = _get(ctx, t, "uncertainty", key, n, required=req)
+        if v is not None and np.any(v < 0):
+            raise ctx.err(f"[uncertainty] {key}", f"must be >= 0, got {v.tolist()}")
+        eps[key] = v
+
+    # -- [[obstacles]] (clipped to X's plane)
+    obstacles = []
+    for i, o in enumerate(_array(ctx, doc, "obstacles")):
+        where = f"[[obstacles]] #{i + 1}"
+        lo = _vector(ctx, f"{where} lower", o["lower"], 2)
+        hi = _vector(ctx, f"{where} upper", o["upper"], 2)
+        box = _box(ctx, where, "lower", "upper", lo, hi)
+        clipped = box.intersect(plane)
+        if clipped is None:
+            raise ctx.err(where, f"the obstacle {box} lies entirely outside the state box {plane}")
+        obstacles.append(clipped)
+
+    # -- [task]
+    t = _table(ctx, doc, "task", True)
+    start = _get(ctx, t, "task", "start", n_x)
+    goal = _get(ctx, t, "task", "goal", 2)
+    for key, p, box in (("start", start, xs), ("goal", goal, plane)):
+        if not box.contains(p):
+            raise ctx.err(f"[task] {key}", f"{p.tolist()} lies outside the state box {box}")
+        for i, o in enumerate(obstacles):
+            if o.contains(p[:2]):
+                raise ctx.err(f"[task] {key}", f"{p.tolist()} lies inside obstacle #{i + 1} {o}")
+
+    # -- [[beacons]]
+    beacons = None
+    arr = _array(ctx, doc, "beacons")
+    if arr:
+        beacons = np.stack([_vector(ctx, f"[[beacons]] #{i + 1} position", t["position"], 2)
+                            for i, t in enumerate(arr)])
+        beacons.setflags(write=False)
+
+    # -- [planner] (optional planner settings, defaults live in rrtguard.planning)
+    planner = {}
+    t = _table(ctx, doc, "planner", False)
+    for k, v in (t or {}).items():
+        planner[k] = _number(ctx, f"[planner] {k}", v, PLANNER_KEYS[k][0])
+
+    return Scenario(path=Path(path) if path is not None else None, system=system, state_box=xs, control_box=us,
+                    eps_x=eps["eps_x"], eps_y=eps["eps_y"], eps_u=eps["eps_u"], start=start, goal=goal,
+                    obstacles=obstacles, beacons=beacons, planner=planner)

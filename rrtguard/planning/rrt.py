@@ -1,0 +1,547 @@
+"""Reachability-guided RRT (Shkolnik, Walter, Tedrake 2009) over the ReLU model, as an OMPL planner (paper section 4).
+
+The tree T({x^(i)}, {E^(ij)}) of the paper's section 4: every node lies in the safe set X_s = X \\ X_u and
+every edge E^(ij) stores a control u in U with x^(j) = f~(x^(i), u), i.e. x^(j) in F~({x^(i)}, U) cap X_s.
+Each node carries its one-step reachable set through the net, F~({x_i}, U), twice over: the interval box
+of ``model.interval_bounds`` (Prop. 2 with the point x_i and the box U) and the points R_ik = f~(x_i, u_k)
+for a fixed grid of controls u_k over U (corners included), trimmed to the safe set.  A sample q is
+connected through the node whose reachable set comes closer to q than the node itself (Shkolnik's rule;
+l1 over the position, plus a weighted heading term for the car).  For the robot (f~ = x + u) the new node
+is f~(x_i, clip(q - x_i, U)), the exact nearest point of the box; otherwise it is the nearest reachable
+point R_ik (then spent).  Each sample may extend the tree up to ``extend`` steps, each step again a single
+edge from the newest node, while that node's reachable set still comes closer to q.
+The search stops once the goal position is in some node's reachable set -- the robot: goal in the
+interval box, reached exactly with u = goal - x_i; the car: a reachable point within ``goal_tolerance``
+-- and that point becomes the final node.  Dijkstra (``paths.py``) then gives the reference path.
+Nodes keep a ``clearance`` from the obstacles and X's border so the guard's certified box fits around a
+waypoint; for the car, the whole body keeps it (through ``rrtguard.body.guard_obstacles``).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..boxes import Box
+from ..model import ReluMLP
+from ..scenario import Scenario
+from .paths import dijkstra_path, edge_weights_l1, path_length_l1
+
+__all__ = ["PlanResult", "PlanningError", "SafeSet", "ReachTree", "plan", "DEFAULTS", "control_grid", "boxes_filter"]
+
+#: per-system planner defaults; a map's [planner] table and plan()'s keyword arguments override them
+DEFAULTS = {
+    "robot": {"clearance": 0.2, "goal_tolerance": 1e-6, "steer": "clip", "time_limit": 60.0, "max_nodes": 50_000,
+              "goal_bias": 0.05, "extend": 10, "heading_weight": 0.0},
+    "car": {"clearance": 0.5, "goal_tolerance": 1.5, "steer": "grid", "time_limit": 120.0, "max_nodes": 100_000,
+            "goal_bias": 0.05, "extend": 10, "heading_weight": 5.0, "body": True, "body_bins": 36},
+}
+POS = [0, 1]  # the position dimensions every distance is measured on
+
+
+class PlanningError(RuntimeError):
+    """No path to the goal within the time / node budget (or an unusable planning problem).
+
+    ``partial`` holds the unsolved tree (a ``PlanResult`` with ``solved=False``) when the search ran."""
+
+    partial: "PlanResult | None" = None
+
+
+@dataclass
+class PlanResult:
+    """The tree, the Dijkstra reference path and planning figures; ``to_json`` gives plan.json's fields."""
+
+    nodes: np.ndarray          # (N, n_x) tree nodes; node 0 is the start
+    parents: np.ndarray        # (N,) parent index, -1 at the root
+    edges: np.ndarray          # (E, 2) parent -> child
+    controls: np.ndarray       # (E, n_u) control of each edge: nodes[j] = f~(nodes[i], u)
+    path: np.ndarray           # node indices start ... goal node
+    reference: np.ndarray      # (P, n_x) waypoints nodes[path[1:]] (the start excluded)
+    solved: bool
+    plan_s: float
+    n_nodes: int
+    n_edges: int
+    path_length_l1: float
+    iterations: int = 0
+    goal_error: float = 0.0    # l1 distance (positions) from the final node to the goal
+    seed: int = 0
+    settings: dict = field(default_factory=dict)
+
+    def summary(self) -> str:
+        """One line of planning figures: nodes, edges, time, waypoints, path length."""
+        return (f"{self.n_nodes} nodes, {self.n_edges} edges, {self.plan_s:.2f} s, {len(self.reference)} waypoints, "
+                f"l1 path length {self.path_length_l1:.2f}")
+
+    def to_json(self) -> dict:
+        return {"nodes": self.nodes.tolist(), "edges": self.edges.tolist(), "controls": self.controls.tolist(),
+                "path": [int(i) for i in self.path], "reference": self.reference.tolist(),
+                "solved": self.solved, "plan_s": self.plan_s, "n_nodes": self.n_nodes, "n_edges": self.n_edges,
+                "path_length_l1": self.path_length_l1, "iterations": self.iterations,
+                "goal_error": self.goal_error, "seed": self.seed, "settings": dict(self.settings)}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "PlanResult":
+        nodes = np.asarray(d["nodes"], dtype=np.float64)
+        edges = np.asarray(d["edges"], dtype=np.int64).reshape(-1, 2)
+        parents = -np.ones(len(nodes), dtype=np.int64)
+        parents[edges[:, 1]] = edges[:, 0]
+        path = np.asarray(d["path"], dtype=np.int64)
+        return cls(nodes, parents, edges, np.asarray(d["controls"], dtype=np.float64).reshape(len(edges), -1), path,
+                   np.asarray(d["reference"], dtype=np.float64).reshape(-1, nodes.shape[1]), bool(d.get("solved", True)),
+                   float(d.get("plan_s", 0.0)), len(nodes), len(edges), float(d.get("path_length_l1", 0.0)),
+                   int(d.get("iterations", 0)), float(d.get("goal_error", 0.0)), int(d.get("seed", 0)),
+                   dict(d.get("settings", {})))
+
+
+class SafeSet:
+    """X_s = X minus X_u with a clearance c: inside X shrunk by c on the plane, outside every obstacle grown by c
+    (l_inf, closed), so a node keeps room for the guard's certified box around it.  ``state_filter`` (states
+    (N, n_x) -> N booleans) can narrow it further, e.g. a body-shape collision test for the car."""
+
+    def __init__(self, state_box: Box, obstacles: list[Box], clearance: float = 0.0,
+                 state_filter: Callable[[np.ndarray], np.ndarray] | None = None):
+        c = float(clearance)
+        self.state_filter = state_filter
+        lo, hi = state_box.lower.copy(), state_box.upper.copy()
+        lo[POS] += c
+        hi[POS] -= c
+        self.lower, self.upper, self.clearance = lo, hi, c
+        self.obs_lo = np.array([o.lower - c for o in obstacles]).reshape(-1, 2)
+        self.obs_hi = np.array([o.upper + c for o in obstacles]).reshape(-1, 2)
+
+    def contains(self, x) -> np.ndarray | bool:
+        """Points (..., n_x) -> booleans (...)."""
+        x = np.asarray(x, dtype=np.float64)
+        ok = np.all((x >= self.lower) & (x <= self.upper), axis=-1)
+        p = x[..., None, POS]
+        hit = np.any(np.all((p >= self.obs_lo) & (p <= self.obs_hi), axis=-1), axis=-1)
+        out = ok & ~hit
+        if self.state_filter is not None and np.any(out):
+            flat = out.reshape(-1)
+            pts = x.reshape(-1, x.shape[-1])
+            idx = np.flatnonzero(flat)
+            flat[idx] = np.asarray(self.state_filter(pts[idx]), dtype=bool).reshape(-1)
+        return bool(out) if out.ndim == 0 else out
+
+    def contains_point(self, x) -> bool:
+        """``contains`` for one point, in plain Python (the planner's hot path)."""
+        v = [float(t) for t in x]
+        if any(a < lo or a > hi for a, lo, hi in zip(v, self.lower, self.upper)):
+            return False
+        px, py = v[0], v[1]
+        for (a, b), (c, d) in zip(self.obs_lo.tolist(), self.obs_hi.tolist()):
+            if a <= px <= c and b <= py <= d:
+                return False
+        if self.state_filter is not None:
+            return bool(np.asarray(self.state_filter(np.asarray(v)[None]), dtype=bool).reshape(-1)[0])
+        return True
+
+
+def boxes_filter(boxes: list[Box], margin) -> Callable[[np.ndarray], np.ndarray]:
+    """A ``state_filter``: True for states outside every (full-state) box grown by ``margin`` (closed boxes).
+
+    With the car's heading-binned, body-grown boxes (``rrtguard.body.guard_obstacles``) it keeps the whole body
+    off every obstacle -- the same boxes the guard's certified box must miss."""
+    if not boxes:
+        return lambda P: np.ones(np.asarray(P).shape[0], dtype=bool)
+    m = np.asarray(margin, dtype=np.float64)
+    lo = np.stack([b.lower for b in boxes]) - m
+    hi = np.stack([b.upper for b in boxes]) + m
+
+    def outside(P: np.ndarray) -> np.ndarray:
+        P = np.asarray(P, dtype=np.float64)[:, None, :]
+        return ~np.any(np.all((P >= lo) & (P <= hi), axis=-1), axis=-1)
+
+    return outside
+
+
+def control_grid(control_box: Box, n: int = 5) -> np.ndarray:
+    """An n^m grid over U including its corners, shape (n^m, m)."""
+    axes = [np.linspace(lo, hi, n) for lo, hi in zip(control_box.lower, control_box.upper)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, control_box.dim)
+
+
+class ReachTree:
+    """The RG-RRT tree in plain numpy: nodes, edges with controls, and each node's reachable set.
+
+    Distances are l1 over the first ``len(weights)`` state dimensions scaled by ``weights`` (the robot: x, y;
+    the car: p_x, p_y and a heading term); ``pos_only=True`` in ``select`` / ``steer_from`` drops everything
+    but the position (used for goal samples, whose heading is free)."""
+
+    def __init__(self, model: ReluMLP, control_box: Box, safe: SafeSet, goal_safe: SafeSet, grid: np.ndarray,
+                 steer: str = "grid", weights=(1.0, 1.0), capacity: int = 1024):
+        if steer not in ("clip", "grid"):
+            raise ValueError(f"steer must be 'clip' or 'grid', got {steer!r}")
+        self.model, self.U, self.safe, self.goal_safe, self.grid, self.steer = model, control_box, safe, goal_safe, grid, steer
+        self.n_x, self.n_u, self.K = model.n_out, control_box.dim, grid.shape[0]
+        self.w = np.asarray(weights, dtype=np.float64)
+        self.m = self.w.size
+        if not (2 <= self.m <= self.n_x) or np.any(self.w[:2] != 1.0) or np.any(self.w < 0):
+            raise ValueError(f"weights must be 1, 1 for the position then >= 0 per extra state, got {weights}")
+        if steer == "clip" and not (self.n_x == self.n_u == self.m == 2):
+            raise ValueError("steer='clip' needs a planar model x+ = x + u (n_x == n_u == 2)")
+        self.n = 0
+        self._alloc(capacity)
+        self._kd = {}              # pos_only -> (cKDTree, nodes in it)
+        self.r_max = {False: 0.0, True: 0.0}   # largest l1 reach of a node (all metric dims / position only)
+        self.brute_limit = 1024    # trees up to this size are scanned whole in select
+        # the robot's box distance is cheap: search exactly; the car's point sets are not: the nearest 128 nodes
+        self.max_visit = 4096 if steer == "clip" else 128
+
+    def _alloc(self, cap: int) -> None:
+        def grow(name, shape, fill, dtype=np.float64):
+            out = np.full(shape, fill, dtype=dtype)
+            old = getattr(self, name, None)
+            if old is not None:
+                out[: old.shape[0]] = old
+            setattr(self, name, out)
+        grow("X", (cap, self.n_x), np.nan)
+        grow("Z", (cap, self.m), np.nan)                 # X scaled by the metric weights
+        grow("ctrl", (cap, self.n_u), np.nan)
+        grow("parent", (cap,), -1, np.int64)
+        grow("lo", (cap, 2), np.nan)
+        grow("hi", (cap, 2), np.nan)
+        grow("RZ", (cap, self.K, self.m), np.nan)        # reachable points R_ik, scaled
+        grow("valid", (cap, self.K), False, bool)        # R_ik safe and not yet spent
+        grow("alive", (cap,), False, bool)               # some R_ik still valid
+        self.cap = cap
+
+    def add(self, x: np.ndarray, parent: int, u: np.ndarray | None) -> int:
+        """Insert node x (reached from ``parent`` with ``u``) and compute its reachable set F~({x}, U)."""
+        if self.n == self.cap:
+            self._alloc(2 * self.cap)
+        i = self.n
+        self.X[i], self.parent[i] = x, parent
+        self.Z[i] = x[: self.m] * self.w
+        if u is not None:
+            self.ctrl[i] = u
+        lo, hi = self.model.interval_bounds(np.concatenate([x, self.U.lower]), np.concatenate([x, self.U.upper])).output
+        self.lo[i], self.hi[i] = lo[POS], hi[POS]
+        R = self.model.step(np.broadcast_to(x, (self.K, self.n_x)), self.grid)
+        self.RZ[i], self.valid[i] = R[:, : self.m] * self.w, self.safe.contains(R)
+        self.alive[i] = self.valid[i].any()
+        reach = np.abs(self.RZ[i] - self.Z[i])
+        box = np.maximum(np.abs(lo[POS] - x[POS]), np.abs(hi[POS] - x[POS])).sum() if self.steer == "clip" else 0.0
+        self.r_max[False] = max(self.r_max[False], float(box), float(reach.sum(axis=1).max()))
+        self.r_max[True] = max(self.r_max[True], float(box), float(reach[:, :2].sum(axis=1).max()))
+        self.n += 1
+        return i
+
+    def _dims(self, pos_only: bool) -> int:
+        return 2 if pos_only else self.m
+
+    def _reach_dist(self, idx, qz: np.ndarray, pos_only: bool) -> np.ndarray:
+        """l1 distance from qz to the reachable sets of nodes ``idx`` (inf for a dead end)."""
+        if self.steer == "clip":
+            d = np.maximum(np.maximum(self.lo[idx] - qz, qz - self.hi[idx]), 0.0).sum(axis=1)
+            return np.where(self.alive[idx], d, np.inf)   # every sampled reachable point blocked or spent
+        m = self._dims(pos_only)
+        d = np.abs(self.RZ[idx, :, :m] - qz[:m]).sum(axis=2)
+        return np.where(self.valid[idx], d, np.inf).min(axis=1)
+
+    @staticmethod
+    def _best(d_reach: np.ndarray, d_node: np.ndarray) -> int:
+        """Index minimising (d_reach, d_node) among nodes with d_reach < d_node, or -1."""
+        score = np.where(d_reach < d_node, d_reach, np.inf)
+        m = score.min()
+        if not np.isfinite(m):
+            return -1
+        return int(np.argmin(np.where(score == m, d_node, np.inf)))
+
+    def scale(self, q: np.ndarray) -> np.ndarray:
+        """A sample in state coordinates (first m dims) -> metric coordinates."""
+        return np.asarray(q, dtype=np.float64)[: self.m] * self.w
+
+    def select(self, qz: np.ndarray, pos_only: bool = False) -> tuple[int, float, float]:
+        """Shkolnik's rule: the node whose reachable set is l1-closest to the (scaled) sample qz among those whose
+        set is closer to qz than the node itself; returns (i, d_reach, d_node) or (-1, inf, inf).
+
+        Small trees are scanned whole.  Larger ones visit nodes nearest-first through a k-d tree (l1) and stop
+        once no farther node can do better: d_reach(j) >= d_node(j) - r_max, r_max the largest reach of a node.
+        The visit is capped at ``max_visit`` nodes (then the sample is dropped), which only matters when no node
+        near q qualifies."""
+        n, m = self.n, self._dims(pos_only)
+        qz = np.asarray(qz, dtype=np.float64)
+        if n <= self.brute_limit:
+            idx = slice(0, n)
+            d_node = np.abs(self.Z[:n, :m] - qz[:m]).sum(axis=1)
+            d_reach = self._reach_dist(idx, qz, pos_only)
+            i = self._best(d_reach, d_node)
+            if i < 0:
+                return -1, np.inf, np.inf
+            return i, float(d_reach[i]), float(d_node[i])
+        kd, kd_n = self._kd.get(pos_only, (None, 0))
+        if kd is None or n - kd_n > 256:
+            from scipy.spatial import cKDTree
+
+            kd, kd_n = cKDTree(self.Z[:n, :m].copy()), n
+            self._kd[pos_only] = (kd, kd_n)
+        recent = np.arange(kd_n, n)                      # nodes added since the last rebuild: scanned whole
+        best_i, best_r, best_n = -1, np.inf, np.inf
+        k = 32
+        while True:
+            kk = min(k, kd_n)
+            dd, ii = kd.query(qz[:m], k=kk, p=1)
+            ii, dd = np.atleast_1d(ii), np.atleast_1d(dd)
+            idx = np.concatenate([ii, recent]) if k == 32 else ii
+            d_node = np.abs(self.Z[idx, :m] - qz[:m]).sum(axis=1)
+            d_reach = self._reach_dist(idx, qz, pos_only)
+            j = self._best(d_reach, d_node)
+            if j >= 0 and (d_reach[j], d_node[j]) < (best_r, best_n):
+                best_i, best_r, best_n = int(idx[j]), float(d_reach[j]), float(d_node[j])
+            bound = dd[-1] - self.r_max[pos_only]   # no unvisited node has a reachable set closer than this
+            if kk >= kd_n or bound > best_r or (bound >= best_r and dd[-1] >= best_n) or k >= self.max_visit:
+                break
+            k *= 4
+        return best_i, best_r, best_n
+
+    def node_dist(self, i: int, qz: np.ndarray, pos_only: bool = False) -> float:
+        m = self._dims(pos_only)
+        return float(np.abs(self.Z[i, :m] - qz[:m]).sum())
+
+    def steer_from(self, i: int, qz: np.ndarray, d_node: float, pos_only: bool = False):
+        """A new safe node f~(x_i, u) toward qz and its control u, or None."""
+        x = self.X[i]
+        if self.steer == "clip":
+            u = np.clip(qz - x, self.U.lower, self.U.upper)
+            xn = self.model.step(x, u)
+            if self.safe.contains_point(xn) and not self._duplicate(xn):
+                return xn, u
+        # the nearest unspent safe reachable point (spent so no later sample re-adds it)
+        m = self._dims(pos_only)
+        d = np.where(self.valid[i], np.abs(self.RZ[i, :, :m] - qz[:m]).sum(axis=1), np.inf)
+        k = int(np.argmin(d))
+        if not d[k] < d_node:
+            return None
+        self.valid[i, k] = False
+        self.alive[i] = self.valid[i].any()
+        u = self.grid[k].copy()
+        xn = self.model.step(x, u)   # recomputed alone: the edge is x_j = f~(x_i, u) exactly
+        if not self.safe.contains_point(xn):
+            return None
+        return xn, u
+
+    def _duplicate(self, x: np.ndarray) -> bool:
+        return bool(np.any(np.all(np.abs(self.X[: self.n] - x) <= 1e-12, axis=1)))
+
+    def goal_step(self, i: int, goal: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """(x_g, u) when the goal position is in node i's reachable set (within ``tol``), else None."""
+        x = self.X[i]
+        if self.steer == "clip":
+            if np.all(goal >= self.lo[i]) and np.all(goal <= self.hi[i]):
+                u = np.clip(goal - x, self.U.lower, self.U.upper)
+                xg = self.model.step(x, u)
+                if np.abs(xg[POS] - goal).sum() <= tol and self.goal_safe.contains_point(xg):
+                    return xg, u
+            return None
+        d = np.where(self.valid[i], np.abs(self.RZ[i, :, :2] - goal).sum(axis=1), np.inf)
+        k = int(np.argmin(d))
+        if not d[k] <= tol:
+            return None
+        u = self.grid[k].copy()
+        xg = self.model.step(x, u)
+        if np.abs(xg[POS] - goal).sum() <= tol and self.safe.contains_point(xg):
+            return xg, u
+        return None
+
+
+def _make_planner_class():
+    """The OMPL planner class (built lazily: OMPL is imported only when planning)."""
+    from ompl import base as ob, control as oc
+
+    class ReachabilityGuidedRRT(ob.Planner):
+        """RG-RRT as an ``ob.Planner``: OMPL gives the termination condition and receives the solution path."""
+
+        def __init__(self, si, tree: ReachTree, start, goal, sample_box: Box, rng, goal_bias: float, goal_tol: float,
+                     max_nodes: int, progress: Callable | None, extend: int = 1):
+            super().__init__(si, "ReachabilityGuidedRRT")
+            self.si_, self.tree, self.start, self.goal, self.sample_box = si, tree, start, goal, sample_box
+            self.goal_z = np.r_[goal, np.zeros(tree.m - 2)]   # heading entries unused (pos_only)
+            self.rng, self.goal_bias, self.goal_tol, self.max_nodes = rng, goal_bias, goal_tol, max_nodes
+            self.progress, self.goal_node, self.iterations, self.extend = progress, -1, 0, max(1, int(extend))
+
+        def _try_goal(self, i: int) -> bool:
+            hit = self.tree.goal_step(i, self.goal, self.goal_tol)
+            if hit is None:
+                return False
+            self.goal_node = self.tree.add(hit[0], i, hit[1])
+            return True
+
+        def solve(self, ptc):
+            tree, rng = self.tree, self.rng
+            t0 = time.perf_counter()
+            root = tree.add(np.asarray(self.start, dtype=np.float64), -1, None)
+            solved = self._try_goal(root)
+            next_report = 200
+            while not solved and tree.n < self.max_nodes and not ptc():
+                self.iterations += 1
+                # a goal sample has a free heading: measured on the position only
+                pos_only = bool(rng.random() < self.goal_bias)
+                q = self.goal_z if pos_only else tree.scale(rng.uniform(self.sample_box.lower, self.sample_box.upper))
+                i, _, d_node = tree.select(q, pos_only)
+                # extend: keep stepping toward q from the newest node while its reachable set gets closer
+                for _ in range(self.extend):
+                    if i < 0 or tree.n >= self.max_nodes:
+                        break
+                    new = tree.steer_from(i, q, d_node, pos_only)
+                    if new is None:
+                        break
+                    i = tree.add(new[0], i, new[1])
+                    solved = self._try_goal(i)
+                    d_node = tree.node_dist(i, q, pos_only)
+                    if solved or d_node <= 1e-12:
+                        break
+                if self.progress is not None and tree.n >= next_report:
+                    self.progress(tree.n, time.perf_counter() - t0)
+                    next_report = tree.n + 200
+            if solved:
+                self._publish()
+            return ob.PlannerStatus(bool(solved), False)
+
+        def _publish(self) -> None:
+            """Hand the tree's route to OMPL's problem definition as a control path."""
+            si, tree = self.si_, self.tree
+            chain = [self.goal_node]
+            while tree.parent[chain[-1]] >= 0:
+                chain.append(int(tree.parent[chain[-1]]))
+            chain.reverse()
+            path = oc.PathControl(si)
+            path.append(self._state(chain[0]))
+            c = si.allocControl()
+            for k in chain[1:]:
+                for m in range(tree.n_u):
+                    c[m] = float(tree.ctrl[k, m])
+                path.append(self._state(k), c, si.getPropagationStepSize())
+            self.getProblemDefinition().addSolutionPath(path, False, 0.0, self.getName())
+
+        def _state(self, k: int):
+            s = self.si_.allocState()
+            for m in range(self.tree.n_x):
+                s[m] = float(self.tree.X[k, m])
+            return s
+
+    return ReachabilityGuidedRRT, ob, oc
+
+
+def _settings(scenario: Scenario, overrides: dict) -> dict:
+    if scenario.system not in DEFAULTS:
+        raise PlanningError(f"no planner defaults for system {scenario.system!r}")
+    s = dict(DEFAULTS[scenario.system])
+    s.update({k: v for k, v in scenario.planner.items()})
+    s.update({k: v for k, v in overrides.items() if v is not None})
+    return s
+
+
+def plan(scenario: Scenario, model: ReluMLP, seed: int = 0, time_limit: float | None = None,
+         max_nodes: int | None = None, progress: Callable[[int, float], None] | None = None, *,
+         clearance: float | None = None, goal_tolerance: float | None = None, steer: str | None = None,
+         grid: int = 5, goal_bias: float | None = None, extend: int | None = None,
+         heading_weight: float | None = None,
+         state_filter: Callable[[np.ndarray], np.ndarray] | None = None) -> PlanResult:
+    """Grow the reachability-guided RRT from ``scenario.start`` until the goal is reachable, then Dijkstra.
+
+    Settings not given here come from the map's ``[planner]`` table, then from ``DEFAULTS[system]``.
+    ``progress(n_nodes, elapsed_s)`` is called every 200 nodes.  ``state_filter(states (N, n_x)) -> (N,) bool``
+    adds a validity test every tree node must pass.  For the car (setting ``body``, default on) every node's
+    body (``rrtguard.body.CarBody``) keeps ``clearance`` from the obstacles, via ``guard_obstacles``.
+    Sampling uses a numpy Generator seeded with ``seed``, so runs are reproducible within one process.
+    Raises ``PlanningError`` (with ``.partial``, the unsolved tree) when the goal is not reached within
+    ``time_limit`` seconds / ``max_nodes`` nodes.
+    """
+    n_x, n_u = scenario.state_box.dim, scenario.control_box.dim
+    model.check_io(n_x, n_u, where=model.name)
+    st = _settings(scenario, {"time_limit": time_limit, "max_nodes": max_nodes, "clearance": clearance,
+                              "goal_tolerance": goal_tolerance, "steer": steer, "goal_bias": goal_bias,
+                              "extend": extend, "heading_weight": heading_weight})
+    st.update(seed=int(seed), grid=int(grid))
+    if scenario.system == "car" and st["body"]:
+        # the car's whole body must miss the obstacles, not just its rear axle
+        from ..body import CarBody, guard_obstacles
+
+        body_boxes = guard_obstacles(scenario.obstacles, scenario.state_box, CarBody(), n_bins=int(st["body_bins"]))
+        c = float(st["clearance"])
+        body_ok = boxes_filter(body_boxes, [c, c, 0.02])
+        user_filter = state_filter
+        state_filter = body_ok if user_filter is None else (lambda P: body_ok(P) & np.asarray(user_filter(P), bool))
+    safe = SafeSet(scenario.state_box, scenario.obstacles, st["clearance"], state_filter)
+    if np.any(safe.lower > safe.upper):
+        raise PlanningError(f"clearance {st['clearance']} leaves no room inside the state box {scenario.state_box}")
+    hw = float(st["heading_weight"])
+    weights = (1.0, 1.0) + ((hw,) if n_x >= 3 and hw > 0 else ())
+    tree = ReachTree(model, scenario.control_box, safe, SafeSet(scenario.state_box, scenario.obstacles, 0.0, state_filter),
+                     control_grid(scenario.control_box, grid), steer=st["steer"], weights=weights)
+    sample_box = scenario.state_box.project(list(range(len(weights))))
+
+    Planner, ob, oc = _make_planner_class()
+    space = ob.RealVectorStateSpace(n_x)
+    b = ob.RealVectorBounds(n_x)
+    b.low, b.high = scenario.state_box.lower.tolist(), scenario.state_box.upper.tolist()
+    space.setBounds(b)
+    cspace = oc.RealVectorControlSpace(space, n_u)
+    cb = ob.RealVectorBounds(n_u)
+    cb.low, cb.high = scenario.control_box.lower.tolist(), scenario.control_box.upper.tolist()
+    cspace.setBounds(cb)
+    ss = oc.SimpleSetup(cspace)
+
+    def read(s):
+        return np.array([s[m] for m in range(n_x)])
+
+    def propagate(s, u, duration, result):   # f~ itself, so OMPL's own path checks use the model
+        xn = model.step(read(s), np.array([u[m] for m in range(n_u)]))
+        for m in range(n_x):
+            result[m] = float(xn[m])
+
+    ss.setStateValidityChecker(lambda s: bool(safe.contains(read(s))))
+    ss.setStatePropagator(propagate)
+    si = ss.getSpaceInformation()
+    si.setPropagationStepSize(1.0)
+    si.setMinMaxControlDuration(1, 1)
+    start = si.allocState()
+    for m in range(n_x):
+        start[m] = float(scenario.start[m])
+    ss.addStartState(start)
+    gstate = si.allocState()
+    for m in range(n_x):
+        gstate[m] = float(scenario.goal[m]) if m < 2 else float(scenario.start[m])
+    ss.setGoalState(gstate, max(float(st["goal_tolerance"]), 1e-9))
+    rng = np.random.default_rng(seed)
+    planner = Planner(si, tree, scenario.start, np.asarray(scenario.goal, dtype=np.float64), sample_box, rng,
+                      st["goal_bias"], float(st["goal_tolerance"]), int(st["max_nodes"]), progress, int(st["extend"]))
+    ss.setPlanner(planner)
+    from ompl import util as ou
+
+    level = ou.getLogLevel()
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)   # OMPL's "Info: solution found" lines are noise for the CLI
+    try:
+        t0 = time.perf_counter()
+        status = ss.solve(float(st["time_limit"]))
+        plan_s = time.perf_counter() - t0
+    finally:
+        ou.setLogLevel(level)
+    if planner.goal_node < 0 or not bool(status):
+        why = "node limit" if tree.n >= st["max_nodes"] else "time limit"
+        err = PlanningError(f"{scenario.name}: no path to the goal {scenario.goal.tolist()} after {plan_s:.1f} s, "
+                            f"{tree.n} tree nodes, {planner.iterations} samples ({why} reached; is the goal "
+                            f"cut off, or the clearance {st['clearance']} too large for a passage?)")
+        err.partial = _result(tree, -1, np.asarray(scenario.goal, float), plan_s, planner.iterations, st)
+        raise err
+    return _result(tree, planner.goal_node, np.asarray(scenario.goal, float), plan_s, planner.iterations, st)
+
+
+def _result(tree: ReachTree, goal_node: int, goal: np.ndarray, plan_s: float, iterations: int, st: dict) -> PlanResult:
+    n = tree.n
+    nodes = tree.X[:n].copy()
+    parents = tree.parent[:n].copy()
+    child = np.arange(1, n)
+    edges = np.stack([parents[child], child], axis=1) if n > 1 else np.zeros((0, 2), np.int64)
+    controls = tree.ctrl[child].copy() if n > 1 else np.zeros((0, tree.n_u))
+    solved = goal_node >= 0   # an unsolved (partial) result keeps the tree with the path [start]
+    path = dijkstra_path(n, edges, edge_weights_l1(nodes, edges, POS), 0, goal_node)[0] if solved else [0]
+    path = np.asarray(path, dtype=np.int64)
+    return PlanResult(nodes=nodes, parents=parents, edges=edges, controls=controls, path=path,
+                      reference=nodes[path[1:]].copy(), solved=solved, plan_s=plan_s, n_nodes=n, n_edges=len(edges),
+                      path_length_l1=path_length_l1(nodes, path, POS), iterations=iterations,
+                      goal_error=float(np.abs(nodes[path[-1], POS] - goal).sum()), seed=int(st["seed"]),
+                      settings={k: st[k] for k in sorted(st)})

@@ -1,0 +1,154 @@
+"""Figures in the style of the paper's figures 2 and 3: obstacles, the RG-RRT tree and the reference path.
+
+``plot_plan`` draws a planning result; ``draw_obstacles``, ``draw_task`` and ``new_axes`` are the shared
+helpers the tracking plots reuse.  matplotlib runs on the Agg backend (files only, no display).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["new_axes", "draw_obstacles", "draw_task", "draw_tree", "draw_path", "draw_bodies", "plot_plan", "plot_track",
+           "save"]
+
+OBSTACLE_STYLE = {"facecolor": "#f4a261", "edgecolor": "#9c4f14", "linewidth": 0.8, "alpha": 0.9}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def new_axes(scenario, size: float = 7.0, title: str | None = None):
+    """A figure and axes framing X's plane with equal aspect and labelled axes."""
+    plt = _plt()
+    pb = scenario.plane_box
+    w, h = pb.width
+    fig, ax = plt.subplots(figsize=(size, size * min(max(h / w, 0.4), 2.5)))
+    ax.set_xlim(pb.lower[0], pb.upper[0])
+    ax.set_ylim(pb.lower[1], pb.upper[1])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x" if scenario.system == "robot" else "$p_x$ [m]")
+    ax.set_ylabel("y" if scenario.system == "robot" else "$p_y$ [m]")
+    ax.add_patch(_rect(pb.lower, pb.upper, facecolor="none", edgecolor="black", linewidth=1.2))
+    if title:
+        ax.set_title(title)
+    return fig, ax
+
+
+def _rect(lo, hi, **kw):
+    from matplotlib.patches import Rectangle
+
+    return Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], **kw)
+
+
+def draw_obstacles(ax, scenario, label: str = "obstacle", **style) -> None:
+    """Every obstacle box X_u^(i) as a filled rectangle (one legend entry)."""
+    kw = {**OBSTACLE_STYLE, **style}
+    for k, o in enumerate(scenario.obstacles):
+        ax.add_patch(_rect(o.lower, o.upper, label=label if k == 0 else None, **kw))
+
+
+def draw_task(ax, scenario) -> None:
+    """Start x_0 and goal x_g markers (and the beacons, when the map has them)."""
+    s, g = scenario.start, scenario.goal
+    ax.plot(s[0], s[1], marker="o", ms=10, color="#2a9d8f", mec="black", ls="none", label="start $x_0$", zorder=6)
+    ax.plot(g[0], g[1], marker="*", ms=15, color="#e63946", mec="black", ls="none", label="goal $x_g$", zorder=6)
+    if scenario.beacons is not None:
+        b = scenario.beacons
+        ax.plot(b[:, 0], b[:, 1], marker="^", ms=7, color="#6a4c93", ls="none", label="beacon", zorder=5)
+
+
+def draw_tree(ax, plan, color: str = "#8aa1b1", lw: float = 0.5) -> None:
+    """The tree's edges as one line collection."""
+    from matplotlib.collections import LineCollection
+
+    if len(plan.edges):
+        seg = np.stack([plan.nodes[plan.edges[:, 0], :2], plan.nodes[plan.edges[:, 1], :2]], axis=1)
+        ax.add_collection(LineCollection(seg, colors=color, linewidths=lw, label="RG-RRT tree", zorder=2))
+
+
+def draw_path(ax, plan, color: str = "black") -> None:
+    """The Dijkstra reference path: black line with red waypoints (the paper's figure 2)."""
+    p = plan.nodes[plan.path, :2]
+    ax.plot(p[:, 0], p[:, 1], color=color, lw=1.6, zorder=3, label="reference path")
+    ax.plot(p[1:, 0], p[1:, 1], "o", ms=2.5, color="#d62828", zorder=4, label="waypoints $x^r$")
+
+
+def draw_bodies(ax, states, every: int = 20, color: str = "#264653") -> None:
+    """The car's body outline (``rrtguard.body.CarBody``) at every ``every``-th state."""
+    from matplotlib.patches import Polygon
+
+    from .body import CarBody
+
+    body = CarBody()
+    for k, x in enumerate(np.asarray(states)[::every]):
+        ax.add_patch(Polygon(body.world_outline(x), closed=True, fill=False, edgecolor=color, lw=0.7, zorder=5,
+                             label="car body" if k == 0 else None))
+
+
+def save(fig, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130, bbox_inches="tight")
+    _plt().close(fig)
+    return path
+
+
+def plot_plan(scenario, plan, path_png) -> Path:
+    """Obstacles, tree, reference path, start and goal, titled with the tree size and planning time."""
+    title = (f"{scenario.name}: RG-RRT {plan.n_nodes} nodes in {plan.plan_s:.2f} s, "
+             f"{len(plan.reference)} waypoints, l1 length {plan.path_length_l1:.1f}")
+    fig, ax = new_axes(scenario, title=title)
+    draw_obstacles(ax, scenario)
+    draw_tree(ax, plan)
+    draw_path(ax, plan)
+    if scenario.system == "car" and len(plan.path) > 1:
+        draw_bodies(ax, plan.nodes[plan.path], every=max(1, len(plan.path) // 25))
+    draw_task(ax, scenario)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, framealpha=0.9)
+    return save(fig, path_png)
+
+
+def plot_track(setup, plan, trace, path_png) -> Path:
+    """The closed loop (the paper's figures 2 middle and 3): obstacles, reference waypoints, every certified
+    box [x_lo, x_hi] (green), the true states (blue) and, for the car, body outlines and localization polygons."""
+    from matplotlib.collections import PolyCollection
+
+    sc = setup.scenario
+    recs = trace.records
+    g = trace.guard_ms_stats()
+    title = (f"{sc.name}: {trace.status} in {trace.steps} steps, {trace.collisions} collisions, "
+             f"{trace.box_escapes} box escapes\nguard {g['median']:.1f} ms median, {g['p90']:.1f} ms p90")
+    fig, ax = new_axes(sc, title=title)
+    draw_obstacles(ax, sc)
+    ref = np.asarray(plan.reference)
+    if len(ref):
+        pts = np.vstack([np.asarray(sc.start)[None, :2], ref[:, :2]])
+        ax.plot(pts[:, 0], pts[:, 1], "-", color="0.3", lw=1.0, zorder=3, label="reference path")
+        ax.plot(ref[:, 0], ref[:, 1], "o", color="#d62828", ms=2.0, zorder=4, label="waypoints $x^r$")
+    if recs:
+        lo = np.array([r["box_lower"][:2] for r in recs])
+        hi = np.array([r["box_upper"][:2] for r in recs])
+        quads = [[(a[0], a[1]), (b[0], a[1]), (b[0], b[1]), (a[0], b[1])] for a, b in zip(lo, hi)]
+        ax.add_collection(PolyCollection(quads, facecolors=(0.2, 0.7, 0.3, 0.15), edgecolors=(0.1, 0.5, 0.2, 0.8),
+                                         linewidths=0.5, zorder=5, label="certified boxes"))
+        xs = np.array([recs[0]["x"][:2]] + [r["x_next"][:2] for r in recs])
+        ax.plot(xs[:, 0], xs[:, 1], "-", color="#1d4ed8", lw=0.7, zorder=6)
+        ax.plot(xs[1:, 0], xs[1:, 1], "*", color="#1d4ed8", ms=2.5, zorder=6, label="true states $x_{k+1}$")
+        if setup.body is not None:
+            every = max(1, len(recs) // 30)
+            draw_bodies(ax, [r["x_next"] for r in recs], every=every)
+            polys = [np.asarray(r["polygon"]) for r in recs[::every] if "polygon" in r]
+            if polys:
+                ax.add_collection(PolyCollection(polys, facecolors=(0.95, 0.55, 0.0, 0.3),
+                                                 edgecolors=(0.8, 0.4, 0.0, 0.9), linewidths=0.5, zorder=8,
+                                                 label="localization $P_{xy}$"))
+    draw_task(ax, sc)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, framealpha=0.9)
+    return save(fig, path_png)
