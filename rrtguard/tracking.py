@@ -41,6 +41,12 @@ class TrackingSetup:
     pop_dims: list[int]                # a waypoint is popped when it lies in the box along these dims
     body: object | None = None         # the car's body (None: a point robot)
     encoding: str = "fast"
+    #: how many upcoming waypoints are tested against the certified box; the loop pops through the
+    #: furthest one inside (1 = the paper's rule: only the current waypoint)
+    lookahead: int = 1
+    #: a car cannot stop or reverse: pop the current waypoint once it lies behind the car (along its
+    #: heading) within this distance, even if no certified box happened to contain it (0 = never)
+    pass_radius: float = 0.0
 
     @property
     def eps_u(self) -> np.ndarray:
@@ -98,7 +104,7 @@ def make_setup(scenario: Scenario, model: ReluMLP | None = None, eps_x=None, enc
         sensor = BeaconLocalizer(scenario.beacons) if scenario.beacons is not None else BeaconLocalizer.default_for(scenario)
     weights = np.array([1.0, 1.0, heading_weight])
     return TrackingSetup(scenario, system, model, np.asarray(eps_x, float), obstacles, sensor, weights, [0, 1],
-                         body, encoding)
+                         body, encoding, lookahead=10, pass_radius=3.0)
 
 
 @dataclass
@@ -130,6 +136,27 @@ def _clearance(scenario: Scenario, p) -> float:
         d = float(np.max(gap)) if np.any(gap > 0) else float(np.max(gap))
         best = min(best, d)
     return best
+
+
+def _pop_waypoints(setup: TrackingSetup, waypoints: list, box: Box) -> None:
+    """Pop waypoints the certified box has reached (the paper: x^(i) is removed once it lies in the box)."""
+    d = setup.pop_dims
+    flat = box.project(d)
+    while waypoints:
+        window = waypoints[:max(1, setup.lookahead)]
+        inside = [i for i, w in enumerate(window) if flat.contains(w[d])]
+        if inside:
+            del waypoints[:inside[-1] + 1]
+            continue
+        if setup.pass_radius > 0 and len(waypoints) > 1:
+            # behind the (controller-known) box centre along the heading the box allows: passed
+            c = box.center
+            heading = np.array([np.cos(c[2]), np.sin(c[2])])
+            rel = waypoints[0][:2] - c[:2]
+            if rel @ heading < 0 and np.linalg.norm(rel) < setup.pass_radius:
+                waypoints.pop(0)
+                continue
+        break
 
 
 def track(setup: TrackingSetup, reference: np.ndarray, *, seed: int = 0, disturbance: str = "uniform",
@@ -202,10 +229,7 @@ def track(setup: TrackingSetup, reference: np.ndarray, *, seed: int = 0, disturb
             res.collisions += 1
         res.min_clearance = min(res.min_clearance, _clearance(sc, x_next))
         prior = box
-        # pop every leading waypoint already inside the certified box (the paper pops x^(i) when it is)
-        d = setup.pop_dims
-        while waypoints and box.project(d).contains(waypoints[0][d]):
-            waypoints.pop(0)
+        _pop_waypoints(setup, waypoints, box)
         x = x_next
         if progress is not None:
             progress(k, len(waypoints))
