@@ -227,8 +227,8 @@ class ReluMLP:
         for i, (W, b) in enumerate(self.layers):
             lin = nn.Linear(W.shape[1], W.shape[0]).to(dtype)
             with torch.no_grad():
-                lin.weight.copy_(torch.as_tensor(W, dtype=dtype))
-                lin.bias.copy_(torch.as_tensor(b, dtype=dtype))
+                lin.weight.copy_(torch.as_tensor(np.array(W), dtype=dtype))  # a writable copy: no torch warning
+                lin.bias.copy_(torch.as_tensor(np.array(b), dtype=dtype))
             mods.append(lin)
             if i < len(self.layers) - 1:
                 mods.append(nn.ReLU())

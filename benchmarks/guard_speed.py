@@ -1,0 +1,255 @@
+"""Per-step wall time of ``SafetyGuard.solve`` (public API, end to end), fast vs the paper's encoding.
+
+Cases (every guard in a case sees the same random steps: measurements in the free space, references near
+the model's next state):
+  robot     the robot net, X = [-1, 10]^2, U = [-0.25, 0.25]^2, eps all 0.05, maps/robot_maze.toml
+            (or a synthetic maze if the file is missing)                                 paper: 0.16 s
+  car       a plain random 5-8-4-3 net on the car's X = [-50, 50]^2 x [-pi, pi], U = [2, 5] x [-0.6, 0.6],
+            paper's eps_u, eps_x, 20 box obstacles                                      paper: 0.14 s
+  carlike   a car-like net 5-(8+3)-(4+3)-3: 8-4 random "learned" ReLU neurons on (theta, v, delta) only
+            plus 3 pass-through neurons per layer carrying (px, py, theta), as the shipped car net is
+            built; the learned neurons span all of U, so nearly all are unstable every step (hard case)
+  carlike10k  the same with 9,980 more obstacles elsewhere on the map (fast only: prefilter scaling)
+  deep      a plain random 5-64-64-3 net, car boxes, 20 obstacles
+
+  shipped   the trained car net rrtguard/data/car_8_4.npz with its eps_x (only once it exists)
+
+``cvxpy`` rows: the fast encoding through the cvxpy backend (DPP Parameters, built once), <= 50 steps.
+``paper`` is the paper's encoding as printed (pre-bounds over X x U, 3 binaries per neuron, every obstacle
+in the MILP: prefilter off).  Columns: median / p90 in ms; ratio = paper median / fast median;
+max |dobj| = largest objective difference between the encodings over the steps both solved.
+
+Usage: python benchmarks/guard_speed.py [--quick] [--steps N] [--cases robot,car,carlike,carlike10k,deep,shipped]
+                                       [--no-cvxpy] [--paper-deep-steps K]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from rrtguard import Box, ReluMLP, SafetyGuard  # noqa: E402
+from rrtguard.control.certificate import certify  # noqa: E402
+from rrtguard.model import robot_net  # noqa: E402
+
+
+def robot_case(rng, n_steps):
+    X = Box([-1, -1], [10, 10])
+    U = Box([-0.25, -0.25], [0.25, 0.25])
+    obstacles = None
+    maze = ROOT / "maps" / "robot_maze.toml"
+    if maze.exists():
+        try:
+            from rrtguard.scenario import load_scenario
+
+            obstacles = load_scenario(maze).state_obstacles()
+        except Exception as exc:  # a map being edited: fall back
+            print(f"(robot maze not loadable: {exc}; using a synthetic maze)")
+    if obstacles is None:
+        obstacles = [Box([7, 1], [7.5, 10]), Box([7, -1], [7.5, 0]), Box([4, -1], [4.5, 8]), Box([4, 9], [4.5, 10]),
+                     Box([1, 1], [1.5, 10]), Box([1, -1], [1.5, 0])]
+        obstacles += [Box([a, b], [a + 1.5, b + 0.7]) for a, b in
+                      [(8.5, 6.5), (7.5, 4), (8.5, 1.8), (4.5, 6), (6, 3.5), (4.5, 1.5), (1.5, 6.5), (2.5, 4),
+                       (1.5, 1.8)]]
+    eps = np.full(2, 0.05)
+    steps = []
+    while len(steps) < n_steps:
+        y = rng.uniform(-0.8, 9.8, 2)
+        meas = Box(y - 0.1, y + 0.1)
+        if any(not meas.is_disjoint(o) for o in obstacles):
+            continue
+        steps.append((y, eps, np.clip(y + rng.uniform(-0.5, 0.5, 2), -1, 10)))
+    return dict(model=robot_net(), X=X, U=U, eps_x=eps, eps_u=eps, obstacles=obstacles, steps=steps,
+                weights=None, paper_s=0.16)
+
+
+def car_like_net(rng, hidden=(8, 4)) -> ReluMLP:
+    """x+ = x + B relu(A2 relu(A1 [theta, v, delta] + c1) + c2) + c3, written as a plain ReLU net with
+    pass-through neurons px + 100, py + 100, theta + 10 (always active on X) beside the learned ones."""
+    h1, h2 = hidden
+    C = np.array([100.0, 100.0, 10.0])
+    A1 = rng.normal(0, 1, (h1, 3)) / np.array([np.pi, 1.5, 0.6])
+    c1 = rng.normal(0, 0.5, h1) - A1 @ np.array([0, 3.5, 0])
+    A2 = rng.normal(0, 1 / np.sqrt(h1), (h2, h1))
+    c2 = rng.normal(0, 0.3, h2)
+    B = rng.normal(0, 0.4 / np.sqrt(h2), (3, h2))
+    B[2] *= 0.05
+    W1 = np.zeros((h1 + 3, 5))
+    W1[:h1, 2:] = A1
+    W1[h1:, :3] = np.eye(3)
+    b1 = np.r_[c1, C]
+    W2 = np.zeros((h2 + 3, h1 + 3))
+    W2[:h2, :h1] = A2
+    W2[h2:, h1:] = np.eye(3)
+    b2 = np.r_[c2, np.zeros(3)]
+    W3 = np.hstack([B, np.eye(3)])
+    b3 = -C
+    return ReluMLP([(W1, b1), (W2, b2), (W3, b3)], name=f"car-like 5-{h1}+3-{h2}+3-3")
+
+
+def random_net(rng, hidden) -> ReluMLP:
+    """A plain random 5-h1-h2-3 net, weights N(0, 1/fan_in), biases N(0, 1)."""
+    sizes = [5, *hidden, 3]
+    return ReluMLP([(rng.normal(0, 1 / np.sqrt(sizes[i]), (sizes[i + 1], sizes[i])), rng.normal(0, 1, sizes[i + 1]))
+                    for i in range(len(sizes) - 1)], name="random 5-" + "-".join(map(str, hidden)) + "-3")
+
+
+def car_case(rng, n_steps, hidden=(8, 4), n_extra=0, n_obs=20, plain=False):
+    X = Box([-50, -50, -np.pi], [50, 50, np.pi])
+    U = Box([2, -0.6], [5, 0.6])
+    model = random_net(rng, hidden) if plain else car_like_net(rng, hidden)
+    obstacles = []
+    while len(obstacles) < n_obs:  # near obstacles, in the left part of the map where the steps are
+        c = rng.uniform([-48, -48], [48 if plain else -2, 48])
+        r = rng.uniform(1.0, 3.0, 2)
+        obstacles.append(Box(np.r_[c - r, -np.pi], np.r_[c + r, np.pi]))
+    for _ in range(n_extra):  # the rest of a big map, away from the steps
+        c = rng.uniform([8, -49.5], [49.5, 49.5])
+        obstacles.append(Box(np.r_[c - 0.2, -np.pi], np.r_[c + 0.2, np.pi]))
+    eps_u = np.array([0.01, np.deg2rad(0.5)])
+    eps_x = np.array([0.02, 0.02, np.deg2rad(1.5)])
+    mid_u = np.array([3.5, 0.0])
+    steps = []
+    while len(steps) < n_steps:
+        y = np.r_[rng.uniform(-47, 47 if plain else -3), rng.uniform(-47, 47), rng.uniform(-np.pi + 0.3, np.pi - 0.3)]
+        eps_y = np.r_[rng.uniform(0.05, 0.3, 2), np.deg2rad(1.0)]
+        meas = Box(np.r_[y[:2] - 1.5, -np.pi], np.r_[y[:2] + 1.5, np.pi])
+        if any(not meas.is_disjoint(o) for o in obstacles[:n_obs]):
+            continue
+        if plain:  # a random net maps anywhere: keep steps where some control on a 3 x 3 grid is certified
+            ok = [u for u in np.array(np.meshgrid([2.5, 3.5, 4.5], [-0.4, 0, 0.4])).reshape(2, -1).T
+                  if certify(model, X, U, eps_x, eps_u, obstacles[:n_obs], y, eps_y, u).ok]
+            if not ok:
+                continue
+            mid_u = ok[rng.integers(len(ok))]
+        nxt = model.step(y, mid_u)
+        x_ref = nxt + np.r_[rng.uniform(-0.6, 0.6, 2), rng.uniform(-0.1, 0.1)]
+        steps.append((y, eps_y, x_ref))
+    return dict(model=model, X=X, U=U, eps_x=eps_x, eps_u=eps_u, obstacles=obstacles, steps=steps,
+                weights=np.array([1.0, 1.0, 0.1]), paper_s=0.14)
+
+
+def shipped_case(rng, n_steps):
+    """The trained car net shipped with the package (rrtguard/data/car_8_4.npz), if it exists yet."""
+    try:
+        from rrtguard.training import load_shipped_car_model, shipped_car_eps_x
+
+        model, eps_x = load_shipped_car_model(), shipped_car_eps_x()
+    except Exception as exc:  # not trained yet
+        print(f"(no shipped car net: {type(exc).__name__}: {exc})")
+        return None
+    case = car_case(rng, n_steps)
+    steps = [(y, ey, model.step(y, [3.5, 0.0]) + (xr - case["model"].step(y, [3.5, 0.0])))
+             for y, ey, xr in case["steps"]]
+    case.update(model=model, eps_x=np.asarray(eps_x, float), steps=steps)
+    return case
+
+
+def run(case, encoding, prefilter=True, time_limit=None, max_steps=None, backend="highs"):
+    g = SafetyGuard(case["model"], case["X"], case["U"], case["eps_x"], case["eps_u"], case["obstacles"],
+                    encoding=encoding, weights=case["weights"], prefilter=prefilter, time_limit=time_limit,
+                    backend=backend)
+    rows = []
+    for y, ey, xr in case["steps"][:max_steps]:
+        r = g.solve(y, ey, xr)
+        rows.append((r.status, r.objective, r.n_binaries, r.solve_ms, r.overhead_ms, r.solver_ms))
+    return g, rows
+
+
+def pct(v, q):
+    return float(np.percentile(v, q)) if len(v) else float("nan")
+
+
+def summarize(name, enc, g, rows):
+    st = [r[0] for r in rows]
+    tot = np.array([r[3] for r in rows])
+    ov = np.array([r[4] for r in rows])
+    hs = np.array([r[5] for r in rows])
+    nb = np.array([r[2] for r in rows])
+    counts = {s: st.count(s) for s in sorted(set(st))}
+    print(f"{name:<10} {enc:<6} {len(rows):>5} {int(np.median(nb)):>5}/{int(nb.max()):<5} {g.build_ms:>8.1f} "
+          f"{np.median(tot):>8.2f} {pct(tot, 90):>8.2f} {tot.max():>8.2f} {np.median(ov):>7.2f} {pct(ov, 90):>7.2f} "
+          f"{np.median(hs):>7.2f} {pct(hs, 90):>7.2f}  {counts}")
+    return np.median(tot)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="a short run (40 steps, fewer for the deep net)")
+    ap.add_argument("--steps", type=int, default=None, help="steps per case (default 200, --quick 40)")
+    ap.add_argument("--cases", default="robot,car,carlike,carlike10k,deep,shipped")
+    ap.add_argument("--no-cvxpy", dest="cvxpy", action="store_false",
+                    help="skip the cvxpy-backend rows (fast encoding through cvxpy Parameters, <= 50 steps)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--paper-deep-steps", type=int, default=None,
+                    help="steps of the paper encoding on the 64-64 net (default 3; 20 s limit each)")
+    a = ap.parse_args(argv)
+    n = a.steps or (40 if a.quick else 200)
+    cases = a.cases.split(",")
+    print("per-step ms of guard.solve (public API): total = overhead (bounds, prefilter, model building, "
+          "certificate) + HiGHS")
+    print(f"{'case':<10} {'enc':<6} {'steps':>5} {'bin med/max':>11} {'build':>8} {'med':>8} {'p90':>8} {'max':>8} "
+          f"{'ovh med':>7} {'ovh p90':>7} {'hig med':>7} {'hig p90':>7}  statuses")
+    summary = []
+    for name in ("robot", "car", "carlike", "carlike10k", "deep", "shipped"):
+        if name not in cases:
+            continue
+        rng = np.random.default_rng(a.seed)
+        if name == "shipped":
+            case = shipped_case(rng, n)
+            if case is None:
+                continue
+        elif name == "robot":
+            case = robot_case(rng, n)
+        elif name == "car":
+            case = car_case(rng, n, plain=True)
+        elif name == "carlike":
+            case = car_case(rng, n)
+        elif name == "carlike10k":
+            case = car_case(rng, n, n_extra=9980)
+        else:
+            case = car_case(rng, max(10, n // 4), hidden=(64, 64), plain=True)
+        g_fast, fast = run(case, "fast")
+        m_fast = summarize(name, "fast", g_fast, fast)
+        if a.cvxpy and name in ("robot", "car"):  # the modelling-layer backend on the same steps
+            g_cvx, cvx = run(case, "fast", backend="cvxpy", max_steps=min(n, 50))
+            summarize(name, "cvxpy", g_cvx, cvx)
+        if name == "carlike10k":
+            summary.append((name, m_fast, None, None, case["paper_s"]))
+            continue
+        k = None
+        tl = None
+        if name == "deep":
+            k = a.paper_deep_steps if a.paper_deep_steps is not None else 3
+            tl = 20.0
+        if k == 0:
+            summary.append((name, m_fast, None, None, case["paper_s"]))
+            continue
+        g_pap, pap = run(case, "paper", prefilter=False, time_limit=tl, max_steps=k)
+        m_pap = summarize(name, "paper", g_pap, pap)
+        diffs = [abs(f[1] - p[1]) for f, p in zip(fast, pap) if f[0] == p[0] == "optimal"]
+        mismatch = sum(1 for f, p in zip(fast, pap) if p[0] in ("optimal", "infeasible") and f[0] != p[0])
+        summary.append((name, m_fast, m_pap, (max(diffs) if diffs else float("nan"), len(diffs), mismatch),
+                        case["paper_s"]))
+    print()
+    print(f"{'case':<10} {'fast med ms':>11} {'paper med ms':>12} {'paper/fast':>10} {'max |dobj|':>11} "
+          f"{'(steps)':>8} {'status mismatches':>17} {'paper (MATLAB)':>15}")
+    for name, mf, mp, d, ps in summary:
+        if mp is None:
+            print(f"{name:<10} {mf:>11.2f} {'-':>12} {'-':>10} {'-':>11} {'':>8} {'':>17} {ps * 1e3:>12.0f} ms")
+        else:
+            print(f"{name:<10} {mf:>11.2f} {mp:>12.2f} {mp / mf:>10.1f} {d[0]:>11.2e} {d[1]:>8} {d[2]:>17} "
+                  f"{ps * 1e3:>12.0f} ms")
+    if "carlike" in cases and "carlike10k" in cases:
+        c20 = next(s[1] for s in summary if s[0] == "carlike")
+        c10k = next(s[1] for s in summary if s[0] == "carlike10k")
+        print(f"carlike 10k / 20 obstacles (fast, median): {c10k / c20:.2f}x")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,120 @@
+"""The certificate: an independent float64 re-check of one control, the guard's last word (Props. 1-3).
+
+``certify`` recomputes the certified next-state box at a given u~ by plain interval propagation
+(``ReluMLP.interval_bounds(outward=True)``), with no solver involved:
+
+    [a0, b0] = [max(x_lo, y - eps_y), min(x_hi, y + eps_y)] x [max(u_lo, u~ - eps_u), min(u_hi, u~ + eps_u)]
+    (eq. mip_input_x, mip_input_u),  propagated through every layer (eq. mip_struct_linear/relu/out),
+    grown by eps_x (eq. mip_actual_reachable),
+
+every operation rounded outward, so the box contains the exact real-number image of the input box (plus
+W_x).  It passes when the box lies in X and every obstacle is separated from it by more than ``margin``
+along some axis (eq. mip_out_unsafe; closed boxes, so touching fails).
+
+Why the margins suffice.  The MILP is solved against X shrunk and obstacles grown by the solver margin
+m_s (guard), with HiGHS feasibility and integrality tolerances tau = 1e-9.  A returned solution can
+violate a row by tau, and a binary can sit tau away from 0/1, loosening a big-M row by tau * M; these
+slacks pass through the layers amplified by at most prod_i ||W_i||_inf (interval propagation is
+Lipschitz with that constant in the ends of its input box).  The guard chooses
+m_s = max(1e-6 scale, 10 tau (1 + M_max)(layers + 1) prod_i max(1, ||W_i||_inf)), so the MILP's own box,
+and hence the exact box at u~ (which differs from it only by those slacks), keeps a distance of
+roughly m_s from every obstacle and from the edge of X; the certificate demands only ``margin``
+(default m_s / 100 plus the outward rounding), so tolerance effects can never turn a box that touches an
+obstacle into "optimal".  Soundness does not rest on that argument: a control the certificate rejects is
+never applied ("uncertified").
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..boxes import Box, as_vector
+from ..model import ReluMLP
+
+__all__ = ["Certificate", "certify", "certify_arrays", "input_box", "stack_obstacles"]
+
+DEFAULT_MARGIN = 1e-9
+
+
+@dataclass(frozen=True)
+class Certificate:
+    ok: bool
+    box: Box | None          # the recomputed certified next-state box (None if the input box is empty)
+    reason: str              # "" when ok
+    min_separation: float    # smallest per-obstacle separation (inf without obstacles)
+
+
+def input_box(state_box: Box, control_box: Box, eps_u, y, eps_y, u) -> tuple[np.ndarray, np.ndarray] | None:
+    """The NN input box [a0, b0] of Prop. 1 at control u (rounded outward), or None if the state part is empty."""
+    lo_x = np.maximum(state_box.lower, np.nextafter(y - eps_y, -np.inf))
+    hi_x = np.minimum(state_box.upper, np.nextafter(y + eps_y, np.inf))
+    if np.any(lo_x > hi_x):
+        return None
+    lo_u = np.maximum(control_box.lower, np.nextafter(u - eps_u, -np.inf))
+    hi_u = np.minimum(control_box.upper, np.nextafter(u + eps_u, np.inf))
+    return np.concatenate([lo_x, lo_u]), np.concatenate([hi_x, hi_u])
+
+
+def certify(model: ReluMLP, state_box: Box, control_box: Box, eps_x, eps_u, obstacles, y, eps_y, u,
+            margin: float = DEFAULT_MARGIN) -> Certificate:
+    """Recheck control ``u`` (clipped into U first) for measurement ``y`` with bound ``eps_y``.
+
+    ``obstacles``: boxes of the full state space (all of them are checked).  Bad input -> ValueError.
+    """
+    n_x, n_u = state_box.dim, control_box.dim
+    model.check_io(n_x, n_u, "certify: model")
+    ex = as_vector(eps_x, "certify: eps_x", n_x, nonneg=True)
+    eu = as_vector(eps_u, "certify: eps_u", n_u, nonneg=True)
+    yv = as_vector(y, "certify: y", n_x)
+    ey = as_vector(eps_y, "certify: eps_y", n_x, nonneg=True)
+    uv = as_vector(u, "certify: u", n_u)
+    if not (np.isfinite(margin) and margin >= 0):
+        raise ValueError(f"certify: margin must be finite and >= 0, got {margin}")
+    lo, hi = stack_obstacles(obstacles, n_x)
+    return certify_arrays(model, state_box, control_box, ex, eu, lo, hi, yv, ey, uv, margin)
+
+
+def stack_obstacles(obstacles, n_x: int) -> tuple[np.ndarray, np.ndarray]:
+    """(lowers, uppers) as (N, n_x) arrays; ValueError on a dimension mismatch."""
+    obs = list(obstacles)
+    for i, o in enumerate(obs):
+        if not isinstance(o, Box):
+            raise ValueError(f"obstacles[{i}]: expected a Box, got {type(o).__name__}")
+        if o.dim != n_x:
+            raise ValueError(f"obstacles[{i}]: has {o.dim} dimensions, the state has {n_x} "
+                             f"(obstacles are boxes of the full state space)")
+    if not obs:
+        return np.zeros((0, n_x)), np.zeros((0, n_x))
+    return np.stack([o.lower for o in obs]), np.stack([o.upper for o in obs])
+
+
+def certify_arrays(model, state_box, control_box, ex, eu, obs_lo, obs_hi, yv, ey, uv, margin) -> Certificate:
+    """``certify`` on validated float64 vectors and stacked obstacles (the guard's fast path)."""
+    uv = control_box.clip_point(uv)  # a solver may return u~ a hair outside U
+    ib = input_box(state_box, control_box, eu, yv, ey, uv)
+    if ib is None:
+        return Certificate(False, None, "the measured box [y - eps_y, y + eps_y] does not meet X", float("nan"))
+    out_lo, out_hi = model.interval_bounds(ib[0], ib[1], outward=True).output
+    lo = np.nextafter(out_lo - ex, -np.inf)  # eq. mip_actual_reachable, rounded outward (as Box.grow)
+    hi = np.nextafter(out_hi + ex, np.inf)
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        return Certificate(False, None, "the propagated box overflowed", float("nan"))
+    box = Box(lo, hi)
+    # fl is monotone, so fl(a - b) > margin >= 0 implies a > b exactly: the float checks are sound
+    if not (np.all(lo >= state_box.lower + margin) and np.all(hi <= state_box.upper - margin)):
+        gap = float(np.min(np.minimum(lo - state_box.lower, state_box.upper - hi)))
+        return Certificate(False, box, f"the certified box leaves X (slack {gap:.3g} <= margin {margin:.3g})",
+                           _min_sep(box, obs_lo, obs_hi))
+    sep = _min_sep(box, obs_lo, obs_hi)
+    if not sep > margin:
+        return Certificate(False, box, f"the certified box comes within {sep:.3g} of an obstacle "
+                                       f"(needs separation > {margin:.3g})", sep)
+    return Certificate(True, box, "", sep)
+
+
+def _min_sep(box: Box, lo: np.ndarray, hi: np.ndarray) -> float:
+    if lo.shape[0] == 0:
+        return float("inf")
+    gaps = np.maximum(lo - box.upper, box.lower - hi).max(axis=1)
+    return float(gaps.min())

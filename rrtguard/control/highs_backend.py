@@ -1,0 +1,106 @@
+"""Solve a ``MilpData`` with highspy directly: one Highs object, a fresh model passed as arrays each step.
+
+Passing the arrays costs microseconds; it avoids the per-step canonicalisation of a modelling layer.
+Exact zeros are dropped (HiGHS rejects explicit zeros); the model is otherwise identical to the one
+the cvxpy backend builds from the same ``MilpData``.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+__all__ = ["HighsBackend", "SolveOutcome", "highs_options"]
+
+
+# Search settings only (never tolerances): they change how fast HiGHS proves the optimum, not which one.
+# The feasibility-jump heuristic costs ~9 ms per call on these tiny MILPs and is always off.  With a
+# handful of free binaries (the robot: the control clip only) HiGHS's defaults are fastest (~1.1 ms);
+# with more, its heuristics, symmetry detection, restarts, node cuts and reliability branching cost more
+# than they save (medians under load: shipped car 9.2 -> 4.7 ms, car-like 8-4 55 -> 22 ms).
+# (mip_pool_soft_limit = 1 was faster still but, combined with the rest, made HiGHS 1.16 report a
+# suboptimal point as optimal on one random 5-4 net found by the tests; it is not used.)
+BASE_SEARCH = {"mip_heuristic_run_feasibility_jump": False, "mip_heuristic_effort": 0.05,
+               "mip_heuristic_run_rins": True, "mip_heuristic_run_rens": True,
+               "mip_heuristic_run_root_reduced_cost": True, "mip_allow_cut_separation_at_nodes": True,
+               "mip_detect_symmetry": True, "mip_pscost_minreliable": 8, "mip_allow_restart": True}
+LEAN_SEARCH = {"mip_heuristic_run_feasibility_jump": False, "mip_heuristic_effort": 0.0,
+               "mip_heuristic_run_rins": False, "mip_heuristic_run_rens": False,
+               "mip_heuristic_run_root_reduced_cost": False, "mip_allow_cut_separation_at_nodes": False,
+               "mip_detect_symmetry": False, "mip_pscost_minreliable": 0, "mip_allow_restart": False}
+SMALL_MAX_BINARIES = 6
+
+
+def search_options(n_binaries: int) -> dict:
+    return BASE_SEARCH if n_binaries <= SMALL_MAX_BINARIES else LEAN_SEARCH
+
+
+def highs_options(time_limit: float | None, tol: float, n_binaries: int = 10**9) -> dict:
+    """Tight tolerances (the certificate margin argument needs them), a zero relative gap (exact optimum)
+    and the search settings for ``n_binaries`` free binaries."""
+    opts = {"mip_feasibility_tolerance": tol, "primal_feasibility_tolerance": tol,
+            "dual_feasibility_tolerance": tol, "mip_rel_gap": 0.0, "mip_abs_gap": 1e-10, "threads": 1,
+            **search_options(n_binaries)}
+    if time_limit is not None:
+        opts["time_limit"] = float(time_limit)
+    return opts
+
+
+class SolveOutcome:
+    __slots__ = ("status", "z", "objective", "solver_ms", "message")
+
+    def __init__(self, status, z=None, objective=None, solver_ms=0.0, message=""):
+        self.status, self.z, self.objective, self.solver_ms, self.message = status, z, objective, solver_ms, message
+
+
+class HighsBackend:
+    name = "highs"
+
+    def __init__(self, time_limit: float | None, tol: float):
+        import highspy
+
+        self._hp = highspy
+        self.h = highspy.Highs()
+        self.h.setOptionValue("output_flag", False)
+        for k, v in highs_options(time_limit, tol).items():
+            self.h.setOptionValue(k, v)
+        self._search = LEAN_SEARCH
+        self._ok = highspy.HighsModelStatus.kOptimal
+        self._infeasible = (highspy.HighsModelStatus.kInfeasible,)
+        self._maybe_inf = highspy.HighsModelStatus.kUnboundedOrInfeasible
+
+    def solve(self, d) -> SolveOutcome:
+        hp = self._hp
+        h = self.h
+        keep = d.values != 0.0
+        if keep.all():
+            indptr, indices, values = d.indptr, d.indices, d.values
+        else:
+            rows = np.repeat(np.arange(d.n_row), np.diff(d.indptr))
+            counts = np.bincount(rows[keep], minlength=d.n_row)
+            indptr = np.zeros(d.n_row + 1, dtype=np.int64)
+            np.cumsum(counts, out=indptr[1:])
+            indices, values = d.indices[keep], d.values[keep]
+        integrality = d.integer.astype(np.int32)
+        args = (int(d.n_col), int(d.n_row), int(values.size), 2, 1, 0.0, d.c, d.col_lo, d.col_hi, d.row_lo,
+                d.row_hi, indptr[:-1].astype(np.int32), indices.astype(np.int32), values)
+        search = search_options(d.n_free_binaries())
+        if search is not self._search:
+            for k, v in search.items():
+                h.setOptionValue(k, v)
+            self._search = search
+        h.clearModel()
+        st = h.passModel(*args, integrality)
+        if st == hp.HighsStatus.kError:
+            return SolveOutcome("error", message="HiGHS rejected the model")
+        t0 = time.perf_counter()
+        st = h.run()
+        solver_ms = (time.perf_counter() - t0) * 1e3
+        ms = h.getModelStatus()
+        if ms == self._ok:
+            z = np.array(h.getSolution().col_value)
+            return SolveOutcome("optimal", z, h.getInfo().objective_function_value, solver_ms)
+        if ms in self._infeasible or ms == self._maybe_inf:
+            return SolveOutcome("infeasible", solver_ms=solver_ms, message="HiGHS: the MILP is infeasible "
+                                "(no control keeps the certified box inside X and off every obstacle)")
+        return SolveOutcome("error", solver_ms=solver_ms, message=f"HiGHS: {h.modelStatusToString(ms)}")

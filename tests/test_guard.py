@@ -1,0 +1,250 @@
+"""The MILP safety guard (eq. mip): soundness by sampling, agreement with the certificate, optimality
+against a brute-force grid, equal optima across encodings and backends, clear errors on bad input."""
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from rrtguard import Box, SafetyGuard
+from rrtguard.model import robot_net
+from test_guard_helpers import make_guard, random_problem, sample_next_states
+
+SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def _check_sound(p, r, rng):
+    assert r.u is not None and p["U"].contains(r.u)
+    box = r.box
+    assert p["X"].contains_box(box)
+    for o in p["obstacles"]:
+        assert box.is_disjoint(o), (box, o)
+    nxt = sample_next_states(p, r.u, rng)
+    assert np.all(box.contains(nxt)), "a sampled next state left the certified box"
+
+
+@settings(max_examples=150, **SETTINGS)
+@given(seed=st.integers(0, 10**6), n_x=st.sampled_from([2, 3]),
+       hidden=st.sampled_from([(3,), (5,), (4, 3), (6, 5)]), n_obs=st.integers(0, 4))
+def test_random_nets_sound_and_exact(seed, n_x, hidden, n_obs):
+    p = random_problem(seed, n_x, hidden, n_obs)
+    rng = np.random.default_rng(seed)
+    results = {}
+    for enc in ("paper", "tight", "fast"):
+        g = make_guard(p, encoding=enc)
+        r = g.solve(p["y"], p["eps_y"], p["x_ref"])
+        assert r.status in ("optimal", "infeasible"), r.message
+        results[enc] = r
+        if r.status == "optimal":
+            _check_sound(p, r, rng)
+            assert r.certificate.ok
+            assert abs(r.objective - r.milp_objective) < 1e-6 or enc == "fast"
+            if enc != "fast":  # the exact encodings: the MILP's box is the certificate's box
+                assert r.milp_box.allclose(r.box, atol=1e-6), (r.milp_box, r.box)
+    statuses = {r.status for r in results.values()}
+    assert len(statuses) == 1, {k: r.status for k, r in results.items()}
+    if statuses == {"optimal"}:
+        objs = [r.objective for r in results.values()]
+        assert max(objs) - min(objs) < 1e-6, objs
+
+
+def _grid_best(p, g, n=81):
+    """Brute force: plain interval propagation at each u~ of an n x n grid over U; best safe objective."""
+    U, X, model = p["U"], p["X"], p["model"]
+    u1, u2 = np.meshgrid(np.linspace(U.lower[0], U.upper[0], n), np.linspace(U.lower[1], U.upper[1], n))
+    us = np.c_[u1.ravel(), u2.ravel()]
+    lo_x = np.maximum(X.lower, p["y"] - p["eps_y"])
+    hi_x = np.minimum(X.upper, p["y"] + p["eps_y"])
+    lo = np.c_[np.tile(lo_x, (len(us), 1)), np.maximum(U.lower, us - p["eps_u"])]
+    hi = np.c_[np.tile(hi_x, (len(us), 1)), np.minimum(U.upper, us + p["eps_u"])]
+    olo, ohi = p["model"].interval_bounds(lo, hi, outward=True).output
+    blo, bhi = olo - p["eps_x"], ohi + p["eps_x"]
+    m = g.solver_margin
+    safe = np.all(blo >= X.lower + m, axis=1) & np.all(bhi <= X.upper - m, axis=1)
+    for o in p["obstacles"]:
+        sep = np.maximum(o.lower - m - bhi, blo - (o.upper + m)).max(axis=1)
+        safe &= sep > 0
+    obj = (np.maximum(np.abs(blo - p["x_ref"]), np.abs(bhi - p["x_ref"])) * g.weights).sum(axis=1)
+    return (obj[safe].min() if safe.any() else None), safe.sum()
+
+
+@settings(max_examples=100, **SETTINGS)
+@given(seed=st.integers(0, 10**6), hidden=st.sampled_from([(3,), (6,), (4, 3), (5, 5)]), n_obs=st.integers(0, 5),
+       enc=st.sampled_from(["fast", "paper"]))
+def test_optimal_against_grid(seed, hidden, n_obs, enc):
+    p = random_problem(seed, 2, hidden, n_obs)
+    g = make_guard(p, encoding=enc)
+    r = g.solve(p["y"], p["eps_y"], p["x_ref"])
+    best, n_safe = _grid_best(p, g)
+    if best is not None:
+        assert r.status == "optimal", f"grid found {n_safe} safe controls, guard said {r.status}: {r.message}"
+        assert r.objective <= best + 1e-6, (r.objective, best)
+
+
+def test_robot_net_step_moves_toward_reference():
+    X = Box([-1, -1], [10, 10])
+    U = Box([-0.25, -0.25], [0.25, 0.25])
+    obs = [Box([2, 2], [3, 3])]
+    g = SafetyGuard(robot_net(), X, U, [0.05, 0.05], [0.05, 0.05], obs)
+    r = g.solve([1.0, 1.0], [0.05, 0.05], [5.0, 1.0])
+    assert r.status == "optimal"
+    # x + u with the interval widths: the best is full speed to the right
+    assert np.allclose(r.u, [0.25, 0.0], atol=1e-6)
+    # measured box [0.95, 1.05]^2, control box [0.2, 0.25] x [-0.05, 0.05] (clipped into U), grown by eps_x
+    assert r.box.allclose(Box([1.10, 0.85], [1.35, 1.15]), atol=1e-9)
+    assert abs(r.objective - (3.9 + 0.15)) < 1e-9
+    assert r.n_binaries > 0 and r.solve_ms > 0 and r.build_ms > 0
+
+
+def test_obstacle_blocks_direct_route_and_infeasible_when_trapped():
+    X = Box([-1, -1], [10, 10])
+    U = Box([-0.25, -0.25], [0.25, 0.25])
+    wall = Box([1.3, -1], [2.0, 10])
+    g = SafetyGuard(robot_net(), X, U, [0.05, 0.05], [0.05, 0.05], [wall])
+    r = g.solve([1.0, 1.0], [0.05, 0.05], [5.0, 1.0])
+    assert r.status == "optimal"
+    assert r.box.upper[0] < wall.lower[0]
+    # a box around the robot that already overlaps the wall in every admissible step: infeasible
+    g2 = SafetyGuard(robot_net(), X, U, [0.05, 0.05], [0.05, 0.05], [Box([0.5, 0.5], [1.5, 1.5])])
+    r2 = g2.solve([1.0, 1.0], [0.05, 0.05], [5.0, 1.0])
+    assert r2.status == "infeasible" and r2.u is None and r2.message
+
+
+def test_measurement_outside_state_box_is_infeasible():
+    g = SafetyGuard(robot_net(), Box([-1, -1], [10, 10]), Box([-0.25, -0.25], [0.25, 0.25]), [0.05] * 2, [0.05] * 2)
+    r = g.solve([20.0, 1.0], [0.05, 0.05], [1.0, 1.0])
+    assert r.status == "infeasible" and "misses X" in r.message
+
+
+@pytest.mark.parametrize("enc", ["fast", "paper"])
+def test_backends_agree(enc):
+    for seed in range(4):
+        p = random_problem(100 + seed, 2, (4,), 3)
+        rh = make_guard(p, encoding=enc, backend="highs").solve(p["y"], p["eps_y"], p["x_ref"])
+        rc = make_guard(p, encoding=enc, backend="cvxpy").solve(p["y"], p["eps_y"], p["x_ref"])
+        assert rh.status == rc.status
+        if rh.status == "optimal":
+            assert abs(rh.objective - rc.objective) < 1e-6
+
+
+def test_cvxpy_grows_slots_and_weights_apply():
+    p = random_problem(7, 2, (4,), 0)
+    p["obstacles"] = [Box([x, -3], [x + 0.05, 3]) for x in np.linspace(-2.9, 2.9, 30)]
+    g = make_guard(p, backend="cvxpy", n_slots=1)
+    gh = make_guard(p, backend="highs")
+    ys = np.random.default_rng(0).uniform(-2.5, 2.5, size=(3, 2))
+    for y in ys:
+        rc = g.solve(y, p["eps_y"], p["x_ref"])
+        rh = gh.solve(y, p["eps_y"], p["x_ref"])
+        assert rc.status == rh.status
+        if rc.status == "optimal":
+            assert abs(rc.objective - rh.objective) < 1e-6
+
+    # weights: with weight 0 on dimension 1 only dimension 0 counts, and the optimum can only improve
+    q = random_problem(8, 2, (4,), 0)
+    r1 = make_guard(q).solve(q["y"], q["eps_y"], q["x_ref"])
+    rw = make_guard(q, weights=[1.0, 0.0]).solve(q["y"], q["eps_y"], q["x_ref"])
+    assert r1.status == rw.status == "optimal"
+    d0 = max(abs(rw.box.lower[0] - q["x_ref"][0]), abs(rw.box.upper[0] - q["x_ref"][0]))
+    assert abs(rw.objective - d0) < 1e-9
+    assert rw.objective <= r1.objective + 1e-9
+
+
+def test_time_limit_gives_error_not_exception():
+    p = random_problem(3, 2, (6, 6), 5)
+    g = make_guard(p, encoding="paper", time_limit=1e-9)
+    r = g.solve(p["y"], p["eps_y"], p["x_ref"])
+    assert r.status in ("error", "optimal", "infeasible")
+    if r.status == "error":
+        assert r.u is None and r.message
+
+
+# -- bad input -------------------------------------------------------------------------------------
+X2 = Box([-1, -1], [10, 10])
+U2 = Box([-0.25, -0.25], [0.25, 0.25])
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(eps_x=[-0.1, 0.05]), "eps_x"),
+    (dict(eps_u=[0.05]), "eps_u"),
+    (dict(obstacles=[Box([0, 0, 0], [1, 1, 1])]), "obstacles\\[0\\]"),
+    (dict(obstacles=[[0, 1]]), "obstacles\\[0\\]"),
+    (dict(weights=[1.0, -1.0]), "weights"),
+    (dict(encoding="magic"), "encoding"),
+    (dict(backend="gurobi"), "backend"),
+    (dict(state_box=Box([0, 0, 0], [1, 1, 1])), "network maps"),
+    (dict(time_limit=-1), "time_limit"),
+])
+def test_bad_construction(kw, match):
+    args = dict(state_box=X2, control_box=U2, eps_x=[0.05, 0.05], eps_u=[0.05, 0.05], obstacles=[])
+    args.update(kw)
+    with pytest.raises(ValueError, match=match):
+        SafetyGuard(robot_net(), **args)
+
+
+@pytest.mark.parametrize("y, eps_y, x_ref, match", [
+    ([np.nan, 1.0], [0.05, 0.05], [1, 1], "y"),
+    ([1.0, 1.0], [-0.05, 0.05], [1, 1], "eps_y"),
+    ([1.0, 1.0], [np.inf, 0.05], [1, 1], "eps_y"),
+    ([1.0, 1.0], [0.05], [1, 1], "eps_y"),
+    ([1.0, 1.0], [0.05, 0.05], [1, 1, 1], "x_ref"),
+    ([1.0, 1.0, 1.0], [0.05, 0.05], [1, 1], "y"),
+])
+def test_bad_solve_input(y, eps_y, x_ref, match):
+    g = SafetyGuard(robot_net(), X2, U2, [0.05, 0.05], [0.05, 0.05], [])
+    with pytest.raises(ValueError, match=match):
+        g.solve(y, eps_y, x_ref)
+
+
+def test_spatial_index_prefilter_matches_all_obstacles():
+    p = random_problem(11, 2, (4,), 0)
+    rng = np.random.default_rng(11)
+    c = rng.uniform(-2.9, 2.9, size=(150, 2))
+    p["obstacles"] = [Box(np.maximum(q - 0.05, -3), np.minimum(q + 0.05, 3)) for q in c]
+    g_tree = make_guard(p)            # >= 64 obstacles: STRtree prefilter
+    g_all = make_guard(p, prefilter=False)
+    assert g_tree._tree is not None
+    for y in rng.uniform(-2.5, 2.5, size=(5, 2)):
+        a = g_tree.solve(y, p["eps_y"], p["x_ref"])
+        b = g_all.solve(y, p["eps_y"], p["x_ref"])
+        assert a.status == b.status
+        assert a.n_obstacles <= b.n_obstacles
+        if a.status == "optimal":
+            assert abs(a.objective - b.objective) < 1e-6
+            assert all(a.box.is_disjoint(o) for o in p["obstacles"])
+
+
+def test_rejected_certificate_gives_uncertified():
+    p = random_problem(5, 2, (4,), 0)
+    g = make_guard(p, cert_margin=100.0)  # no box can keep 100 from the edge of X = [-3, 3]^2
+    r = g.solve(p["y"], p["eps_y"], p["x_ref"])
+    assert r.status == "uncertified" and r.u is None and r.box is None
+    assert "certificate" in r.message and r.certificate is not None and not r.certificate.ok
+
+
+def test_solver_exception_gives_error(monkeypatch):
+    p = random_problem(5, 2, (4,), 0)
+    g = make_guard(p)
+
+    def boom(d):
+        raise RuntimeError("HiGHS crashed")
+
+    monkeypatch.setattr(g._backend, "solve", boom)
+    r = g.solve(p["y"], p["eps_y"], p["x_ref"])
+    assert r.status == "error" and r.u is None and "HiGHS crashed" in r.message
+
+
+@settings(max_examples=40, **SETTINGS)
+@given(seed=st.integers(0, 10**6), hidden=st.sampled_from([(4,), (5, 4)]), enc=st.sampled_from(["fast", "tight"]))
+def test_compact_layout_equals_fixed_layout(seed, hidden, enc):
+    """highspy's per-step layout (stable neurons substituted out) against the fixed layout cvxpy uses."""
+    p = random_problem(seed, 2, hidden, 3)
+    a = make_guard(p, encoding=enc)
+    b = make_guard(p, encoding=enc)
+    assert a._spec.compact
+    b._spec.compact = False
+    ra = a.solve(p["y"], p["eps_y"], p["x_ref"])
+    rb = b.solve(p["y"], p["eps_y"], p["x_ref"])
+    assert ra.status == rb.status
+    if ra.status == "optimal":
+        assert abs(ra.objective - rb.objective) < 1e-6
+        assert ra.n_binaries == rb.n_binaries
