@@ -44,9 +44,13 @@ class TrackingSetup:
     #: how many upcoming waypoints are tested against the certified box; the loop pops through the
     #: furthest one inside (1 = the paper's rule: only the current waypoint)
     lookahead: int = 1
-    #: a car cannot stop or reverse: pop the current waypoint once it lies behind the car (along its
-    #: heading) within this distance, even if no certified box happened to contain it (0 = never)
-    pass_radius: float = 0.0
+    #: a waypoint within this l_inf distance of the certified box (along pop_dims) counts as reached
+    pop_tolerance: float = 0.0
+    #: a car cannot stop or reverse: pop the current waypoint once it lies behind the certified box's
+    #: centre along its heading, even if no box happened to contain it
+    pop_passed: bool = False
+    #: the run ends when the goal position lies within this l1 distance of the certified box (0: inside it)
+    goal_tolerance: float = 0.0
 
     @property
     def eps_u(self) -> np.ndarray:
@@ -72,7 +76,7 @@ class TrackingSetup:
 
 
 def make_setup(scenario: Scenario, model: ReluMLP | None = None, eps_x=None, encoding: str = "fast",
-               heading_weight: float = 0.5, theta_bins: int = 36) -> TrackingSetup:
+               heading_weight: float = 1.0, theta_bins: int = 36) -> TrackingSetup:
     """Wire scenario, model, sensor and obstacles for the robot or the car."""
     system = SYSTEMS[scenario.system]
     if scenario.system == "robot":
@@ -104,7 +108,8 @@ def make_setup(scenario: Scenario, model: ReluMLP | None = None, eps_x=None, enc
         sensor = BeaconLocalizer(scenario.beacons) if scenario.beacons is not None else BeaconLocalizer.default_for(scenario)
     weights = np.array([1.0, 1.0, heading_weight])
     return TrackingSetup(scenario, system, model, np.asarray(eps_x, float), obstacles, sensor, weights, [0, 1],
-                         body, encoding, lookahead=10, pass_radius=3.0)
+                         body, encoding, lookahead=10, pop_tolerance=0.3, pop_passed=True,
+                         goal_tolerance=float(scenario.planner.get("goal_tolerance", 1.5)))
 
 
 @dataclass
@@ -144,16 +149,14 @@ def _pop_waypoints(setup: TrackingSetup, waypoints: list, box: Box) -> None:
     flat = box.project(d)
     while waypoints:
         window = waypoints[:max(1, setup.lookahead)]
-        inside = [i for i, w in enumerate(window) if flat.contains(w[d])]
+        inside = [i for i, w in enumerate(window) if flat.contains(w[d], tol=setup.pop_tolerance)]
         if inside:
             del waypoints[:inside[-1] + 1]
             continue
-        if setup.pass_radius > 0 and len(waypoints) > 1:
-            # behind the (controller-known) box centre along the heading the box allows: passed
+        if setup.pop_passed and len(waypoints) > 1:
+            # behind the box centre along the heading (both known to the controller, not the true state)
             c = box.center
-            heading = np.array([np.cos(c[2]), np.sin(c[2])])
-            rel = waypoints[0][:2] - c[:2]
-            if rel @ heading < 0 and np.linalg.norm(rel) < setup.pass_radius:
+            if (waypoints[0][:2] - c[:2]) @ np.array([np.cos(c[2]), np.sin(c[2])]) < 0:
                 waypoints.pop(0)
                 continue
         break
@@ -168,12 +171,13 @@ def track(setup: TrackingSetup, reference: np.ndarray, *, seed: int = 0, disturb
     ``adversary`` object (rrtguard.campaign).  ``retries``: re-measurements after the guard finds no
     certified control, before the run ends as ``stuck``.  ``progress(k, n_waypoints_left)`` is called each step.
     """
-    from .control.certificate import certify
+    from .control.certificate import certify_arrays, stack_obstacles
 
     sc = setup.scenario
     rng = np.random.default_rng(seed)
     guard = guard or setup.make_guard()
     U = sc.control_box
+    obs_lo, obs_hi = stack_obstacles(setup.guard_obstacles, sc.state_box.dim)
     draw = (adversary.draw if adversary is not None else
             (lambda r, eps: draw_disturbance(r, eps, disturbance)))
     waypoints = [np.asarray(w, float) for w in reference]
@@ -196,8 +200,8 @@ def track(setup: TrackingSetup, reference: np.ndarray, *, seed: int = 0, disturb
             res.guard_ms.append((time.perf_counter() - t0) * 1e3)
             if sol.status == "optimal":
                 # belt and braces: an independent re-check of exactly the control we are about to apply
-                cert = certify(setup.model, sc.state_box, U, setup.eps_x, setup.eps_u, setup.guard_obstacles,
-                               meas.y, meas.eps_y, sol.u)
+                cert = certify_arrays(setup.model, sc.state_box, U, setup.eps_x, setup.eps_u, obs_lo, obs_hi,
+                                      meas.y, meas.eps_y, np.asarray(sol.u, float), margin=guard.cert_margin)
                 if cert.ok:
                     break
                 sol.status, sol.message = "uncertified", cert.reason
@@ -233,7 +237,7 @@ def track(setup: TrackingSetup, reference: np.ndarray, *, seed: int = 0, disturb
         x = x_next
         if progress is not None:
             progress(k, len(waypoints))
-        if box.project([0, 1]).contains(goal):
+        if box.project([0, 1]).distance_l1(goal) <= setup.goal_tolerance:
             res.status, res.reached_goal = "reached", True
             res.message = f"goal reached in {res.steps} steps"
             break

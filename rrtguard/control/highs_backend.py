@@ -53,6 +53,23 @@ class SolveOutcome:
         self.status, self.z, self.objective, self.solver_ms, self.message = status, z, objective, solver_ms, message
 
 
+def _new_highs(highspy):
+    """A Highs instance without the copyright banner HiGHS writes to fd 1 at its first construction
+    (``output_flag`` is not yet set then, so only a redirect silences it)."""
+    import os
+    import sys
+
+    sys.stdout.flush()
+    saved, devnull = os.dup(1), os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    try:
+        return highspy.Highs()
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
 class HighsBackend:
     name = "highs"
 
@@ -60,7 +77,7 @@ class HighsBackend:
         import highspy
 
         self._hp = highspy
-        self.h = highspy.Highs()
+        self.h = _new_highs(highspy)
         self.h.setOptionValue("output_flag", False)
         for k, v in highs_options(time_limit, tol).items():
             self.h.setOptionValue(k, v)
