@@ -49,6 +49,9 @@ class TrackingSetup:
     #: a car cannot stop or reverse: pop the current waypoint once it lies behind the certified box's
     #: centre along its heading, even if no box happened to contain it
     pop_passed: bool = False
+    #: aim the guard at the first waypoint at least this far (l2, in the plane) from the last certified box's
+    #: centre, a pure-pursuit look-ahead that lets a car correct lateral error (0: the current waypoint)
+    target_distance: float = 0.0
     #: the run ends when the goal position lies within this l1 distance of the certified box (0: inside it)
     goal_tolerance: float = 0.0
 
@@ -76,8 +79,9 @@ class TrackingSetup:
 
 
 def make_setup(scenario: Scenario, model: ReluMLP | None = None, eps_x=None, encoding: str = "fast",
-               heading_weight: float = 1.0, theta_bins: int = 36) -> TrackingSetup:
-    """Wire scenario, model, sensor and obstacles for the robot or the car."""
+               heading_weight: float = 0.5, theta_bins: int = 36, target_distance: float = 3.0) -> TrackingSetup:
+    """Wire scenario, model, sensor and obstacles for the robot or the car (the car's options: the heading
+    weight of the objective, heading bins of the body-grown obstacles, the look-ahead target distance)."""
     system = SYSTEMS[scenario.system]
     if scenario.system == "robot":
         model = model or system.default_model()
@@ -108,8 +112,11 @@ def make_setup(scenario: Scenario, model: ReluMLP | None = None, eps_x=None, enc
         sensor = BeaconLocalizer(scenario.beacons) if scenario.beacons is not None else BeaconLocalizer.default_for(scenario)
     weights = np.array([1.0, 1.0, heading_weight])
     return TrackingSetup(scenario, system, model, np.asarray(eps_x, float), obstacles, sensor, weights, [0, 1],
-                         body, encoding, lookahead=10, pop_tolerance=0.3, pop_passed=True,
-                         goal_tolerance=float(scenario.planner.get("goal_tolerance", 1.5)))
+                         body, encoding, lookahead=10, pop_tolerance=0.3, pop_passed=True, 
+                         target_distance=target_distance,
+                         # the planner ends its path within its goal tolerance of the goal; the loop pops a waypoint
+                         # within pop_tolerance of a box, and allows 1 m more for the car's tracking error
+                         goal_tolerance=float(scenario.planner.get("goal_tolerance", 1.5)) + 0.3 + 1.0)
 
 
 @dataclass
@@ -162,6 +169,17 @@ def _pop_waypoints(setup: TrackingSetup, waypoints: list, box: Box) -> None:
         break
 
 
+def _target(setup: TrackingSetup, waypoints: list, prior: Box | None) -> np.ndarray:
+    """The waypoint the guard aims at this step (see TrackingSetup.target_distance)."""
+    if setup.target_distance <= 0 or prior is None:
+        return waypoints[0]
+    c = prior.center[:2]
+    for w in waypoints:
+        if np.hypot(*(w[:2] - c)) >= setup.target_distance:
+            return w
+    return waypoints[-1]
+
+
 def track(setup: TrackingSetup, reference: np.ndarray, *, seed: int = 0, disturbance: str = "uniform",
           max_steps: int = 2000, retries: int = 3, guard=None, progress: Callable | None = None,
           adversary=None) -> TrackResult:
@@ -189,7 +207,7 @@ def track(setup: TrackingSetup, reference: np.ndarray, *, seed: int = 0, disturb
     res = TrackResult("step_limit", False, 0, 0, 0, 0, [])
     res.min_clearance = _clearance(sc, x)
     for k in range(max_steps):
-        x_ref = waypoints[0]
+        x_ref = _target(setup, waypoints, prior)
         sol, meas = None, None
         if adversary is not None and hasattr(adversary, "begin_step"):
             adversary.begin_step(setup, x)   # the adversary knows the true state (rrtguard.adversary)

@@ -1,0 +1,64 @@
+"""The car closed loop on the bundled car maze (issue 5): goal reached, every true next state inside its
+certified box, and the true body polygon never meets an obstacle."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from shapely.geometry import Polygon, box as sbox
+
+from rrtguard.boxes import Box
+from rrtguard.scenario import load_scenario
+from rrtguard.tracking import make_setup, track
+
+CAR_MAZE = "maps/car_maze.toml"
+
+
+@pytest.fixture(scope="module", params=[0, 1])
+def car_plan(request):
+    from rrtguard.planning.rrt import plan
+
+    sc = load_scenario(CAR_MAZE)
+    setup = make_setup(sc)
+    return sc, setup, plan(sc, setup.model, seed=request.param), request.param
+
+
+@pytest.mark.parametrize("mode", ["uniform", "corners"])
+def test_car_maze_closed_loop(car_plan, mode):
+    sc, setup, result, seed = car_plan
+    tr = track(setup, result.reference, seed=seed, disturbance=mode, max_steps=3000)
+    assert tr.status == "reached", tr.message
+    assert tr.collisions == 0 and tr.box_escapes == 0
+    walls = [sbox(o.lower[0], o.lower[1], o.upper[0], o.upper[1]) for o in sc.obstacles]
+    outline = setup.body.outline()
+    for r in tr.records:
+        box = Box(r["box_lower"], r["box_upper"])
+        x = np.asarray(r["x_next"])
+        assert box.contains(x), f"step {r['k']}: {x} outside {box}"
+        assert sc.state_box.contains_box(box)
+        # redraw the body from the outline in the car frame, independently of CarBody.polygon
+        c, s = np.cos(x[2]), np.sin(x[2])
+        world = outline @ np.array([[c, s], [-s, c]]) + x[:2]
+        body = Polygon(world)
+        assert not any(body.intersects(w) for w in walls), f"step {r['k']}: body meets a wall at {x}"
+        # the localization set contains the true position at measurement time
+        poly = Polygon(r["polygon"])
+        assert poly.buffer(1e-9).contains(sbox(*r["x"][:2], *r["x"][:2]).centroid)
+        assert np.all(np.abs(np.asarray(r["y"]) - np.asarray(r["x"])) <= np.asarray(r["eps_y"]) + 1e-12)
+
+
+def test_car_cli_summary_has_body_outline(tmp_path):
+    out = tmp_path / "car"
+    p = subprocess.run([sys.executable, "-m", "rrtguard", "--quiet", "plan-and-track", CAR_MAZE, "--out", str(out),
+                        "--seed", "3"], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["system"] == "car" and summary["reached_goal"] and summary["collisions"] == 0
+    outline = np.asarray(summary["body_outline"])
+    assert outline.shape == (4, 2)
+    assert np.isclose(outline[:, 1].max() - outline[:, 1].min(), 2.0)  # 2 m wide
+    from rrtguard.model import ReluMLP
+
+    _, extras = ReluMLP.load_with_extras(out / "model.npz")
+    assert extras["eps_x"].shape == (3,) and np.all(extras["eps_x"] > 0)
