@@ -151,4 +151,40 @@ def plot_track(setup, plan, trace, path_png) -> Path:
                                                  label="localization $P_{xy}$"))
     draw_task(ax, sc)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, framealpha=0.9)
+    if setup.body is not None and recs:
+        _car_zoom(ax, setup, recs)
     return save(fig, path_png)
+
+
+def _car_zoom(ax, setup, recs, span: float = 1.6, steps: int = 6) -> None:
+    """A zoomed inset beside the map: a few consecutive steps of the car with every certified box, the
+    localization polygon and the body, where the full map is too coarse to show them."""
+    from matplotlib.collections import PolyCollection
+    from matplotlib.patches import Polygon as MplPolygon
+
+    k0 = len(recs) // 3
+    part = recs[k0:k0 + steps]
+    c = np.mean([r["x_next"][:2] for r in part], axis=0)
+    iax = ax.inset_axes([1.05, 0.0, 0.55, 0.55])
+    iax.set_xlim(c[0] - span, c[0] + span)
+    iax.set_ylim(c[1] - span, c[1] + span)
+    iax.set_aspect("equal")
+    iax.tick_params(labelsize=6)
+    iax.set_title(f"steps {part[0]['k']}-{part[-1]['k']}", fontsize=7)
+    draw_obstacles(iax, setup.scenario, label=None)
+    quads = [[(a[0], a[1]), (b[0], a[1]), (b[0], b[1]), (a[0], b[1])]
+             for a, b in ((r["box_lower"], r["box_upper"]) for r in part)]
+    iax.add_collection(PolyCollection(quads, facecolors=(0.2, 0.7, 0.3, 0.25), edgecolors=(0.1, 0.5, 0.2, 1.0),
+                                      linewidths=0.6))
+    polys = [np.asarray(r["polygon"]) for r in part if "polygon" in r]
+    if polys:
+        iax.add_collection(PolyCollection(polys, facecolors=(0.95, 0.55, 0.0, 0.35),
+                                          edgecolors=(0.8, 0.4, 0.0, 1.0), linewidths=0.5))
+    for r in part[::2]:
+        iax.add_patch(MplPolygon(np.asarray(setup.body.polygon(r["x_next"]).exterior.coords), closed=True,
+                                 fill=False, edgecolor="#264653", lw=0.7))
+    xs = np.array([r["x_next"][:2] for r in part])
+    iax.plot(xs[:, 0], xs[:, 1], "*", color="#1d4ed8", ms=3)
+    ref = np.array([r["x_ref"][:2] for r in part])
+    iax.plot(ref[:, 0], ref[:, 1], "o", color="#d62828", ms=2)
+    ax.indicate_inset_zoom(iax, edgecolor="0.3")
