@@ -219,8 +219,20 @@ def cmd_campaign(args) -> int:
             import dask.distributed  # noqa: F401
         except ImportError:
             raise InputError("--scheduler needs dask.distributed: pip install 'rrtguard[cluster]'") from None
-    s = run_campaign(args.maps, range(args.seeds), modes, out, workers=args.workers, scheduler=args.scheduler,
-                     max_steps=args.max_steps, plan_time=args.plan_time, progress=not args.quiet)
+    import signal
+    import threading
+
+    def _term(signum, frame):  # a kill (SIGTERM) stops like Ctrl-C: workers are shut down, finished runs kept
+        raise KeyboardInterrupt
+
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _term) if main_thread else None
+    try:
+        s = run_campaign(args.maps, range(args.seeds), modes, out, workers=args.workers, scheduler=args.scheduler,
+                         max_steps=args.max_steps, plan_time=args.plan_time, progress=not args.quiet)
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
     rate = f", {s['runs_per_minute']:.1f} runs/min" if s["runs_per_minute"] else ""
     gm = "-" if s["guard_ms_median"] is None else f"{s['guard_ms_median']:.2f}"
     gp = "-" if s["guard_ms_p99"] is None else f"{s['guard_ms_p99']:.2f}"
@@ -228,6 +240,12 @@ def cmd_campaign(args) -> int:
           f"{s['steps']} steps; reached {s['reached']}, stuck {s['stuck']}, step limit {s['step_limit']}, "
           f"no plan {s['no_plan']}, errors {s['errors']}; collisions {s['collisions']}, box escapes "
           f"{s['box_escapes']}; guard {gm} ms median / {gp} ms p99; wrote {out}/")
+    import re
+    from collections import Counter
+
+    causes = Counter(re.sub(r"^step \d+: ", "", r["message"]) for r in s["not_reached"])
+    for cause, n in causes.most_common(3):
+        print(f"rrtguard:   {n} run(s) not reaching the goal: {cause}")
     unsafe = s["collisions"] + s["box_escapes"] + s["errors"]
     return EXIT_OK if unsafe == 0 else EXIT_FAILED
 
@@ -306,8 +324,8 @@ def build_parser() -> argparse.ArgumentParser:
     ca.add_argument("--seeds", type=int, default=3, metavar="N", help="seeds 0..N-1 per map and mode (default 3)")
     ca.add_argument("--disturbance", default="uniform,corners,adversarial", metavar="MODES",
                     help="comma-separated modes from uniform, corners, adversarial (default: all three)")
-    ca.add_argument("--workers", type=int, default=1, metavar="K",
-                    help="local worker processes (default 1: in this process)")
+    ca.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="K",
+                    help="local worker processes (default: one per CPU core; 1 runs in this process)")
     ca.add_argument("--scheduler", metavar="ADDRESS", help="run on the Dask cluster whose scheduler is at "
                     "ADDRESS (e.g. tcp://host:8786) instead of locally; needs the 'cluster' extra")
     ca.add_argument("--out", default="runs/campaign", metavar="DIR", help="output folder (default runs/campaign)")

@@ -1,0 +1,149 @@
+"""The ``adversarial`` disturbance mode: worst-case-seeking w_y, w_u, w_x, always inside their bounds.
+
+The paper's safety claim (Prop. safety) is for *every* w_y in W_y, w_u in W_u, w_x in W_x
+(eqs. y_bound, u_bound, x_bound with the hypercubes of eq. bound_cube).  Random draws rarely hit
+the worst case; this adversary aims for it, greedily, one step at a time:
+
+* measurement (eq. y_bound): y = x - eps_y * d, where d (per dimension -1, 0 or +1) is the direction in
+  which the true state's clearance to the nearest hazard (obstacle or border of X) shrinks, so the
+  guard believes the robot is farther from danger than it is;
+* actuator (eq. u_bound) and model error (eq. x_bound): among the candidates w in {-eps, 0, +eps}^n
+  the one that brings the true next state closest to the *worst corner* of the certified box -- the
+  corner (in the plane, and in heading for the car) with the least clearance.  For the robot the three
+  pushes line up and the true next state lands on that corner of the certified box.
+
+Every returned vector is ``eps * s`` with s in {-1, 0, +1} element-wise, hence exactly inside its bound.
+Hooks used by ``rrtguard.tracking.track``: ``begin_step(setup, x)``, ``draw(rng, eps)``,
+``actuator(x, u_cmd, sol)``, ``model_error(x, u_applied, sol)``.  Plain numpy (+ shapely for the car).
+"""
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from .boxes import Box
+
+__all__ = ["Adversary", "hazard_clearance"]
+
+
+def hazard_clearance(setup, x, border: bool = True) -> float:
+    """Distance from the real robot at state x to the nearest hazard: an obstacle or (``border``) the border of X.
+
+    The point robot: Euclidean distance of (x, y) to the nearest obstacle box and to the border of X's
+    plane (negative, by the penetration depth, inside an obstacle or outside X).  The car: distance of its
+    body polygon to the obstacles and to the border of X (0 on contact; shapely distances are unsigned).
+    """
+    sc = setup.scenario
+    plane = sc.plane_box
+    x = np.asarray(x, dtype=np.float64)
+    if setup.body is None:
+        p = x[:2]
+        best = float(np.min(np.minimum(p - plane.lower, plane.upper - p))) if border else float("inf")
+        for o in sc.obstacles:
+            gap = np.maximum(o.lower - p, p - o.upper)
+            d = float(np.linalg.norm(np.maximum(gap, 0.0))) if np.any(gap > 0) else float(np.max(gap))
+            best = min(best, d)
+        return best
+    from shapely.geometry import box as sbox
+
+    poly = setup.body.polygon(x)
+    frame = sbox(plane.lower[0], plane.lower[1], plane.upper[0], plane.upper[1])
+    best = (poly.distance(frame.exterior) if frame.contains(poly) else 0.0) if border else float("inf")
+    for o in sc.obstacles:
+        best = min(best, poly.distance(sbox(o.lower[0], o.lower[1], o.upper[0], o.upper[1])))
+    return float(best)
+
+
+def _signs(n: int) -> np.ndarray:
+    """All of {-1, 0, +1}^n, shape (3^n, n)."""
+    return np.array(list(itertools.product((-1.0, 0.0, 1.0), repeat=n)))
+
+
+class Adversary:
+    """Greedy worst-case disturbances for one closed-loop run (a fresh object per run: it keeps state).
+
+    ``step_h`` is the finite-difference step used to find the direction of shrinking clearance.
+    """
+
+    def __init__(self, setup, step_h: float = 1e-3):
+        self.setup = setup
+        self.n_x = int(setup.system.n_x)
+        self.n_u = int(setup.system.n_u)
+        self.h = float(step_h)
+        self.x: np.ndarray | None = None
+        self.d = np.ones(self.n_x)          # last push direction; kept where the clearance is flat
+        self._target: tuple[int, np.ndarray] | None = None   # (id of the sol, worst corner) cache
+
+    # -- per step -------------------------------------------------------------------------
+    def begin_step(self, setup, x) -> None:
+        """Called with the true state before the sensor measures it."""
+        self.x = np.asarray(x, dtype=np.float64).copy()
+        c = lambda z: hazard_clearance(self.setup, z)
+        for j in range(self.n_x):
+            e = np.zeros(self.n_x)
+            e[j] = self.h
+            slope = c(self.x + e) - c(self.x - e)
+            if slope != 0.0:
+                self.d[j] = -np.sign(slope)   # move where the clearance decreases
+        self._target = None
+
+    def draw(self, rng: np.random.Generator, eps) -> np.ndarray:
+        """Measurement noise: bias the measurement away from the hazard (the guard sees more room than there is).
+
+        A box sensor (noise on the state, eq. y_bound) gets y = x - eps_y * d.  Beacons (the car's
+        ``BeaconLocalizer``, noise = K ranges then K bearings) get ranges that make the position look shifted
+        by -d (range k shrinks when -d points toward beacon k) and bearings that shift the heading by -d_theta.
+        Any other shape gets a random vertex of its box: there is no direction to aim along.
+        """
+        eps = np.asarray(eps, dtype=np.float64)
+        if self.x is not None and eps.shape == (self.n_x,):
+            return -eps * self.d
+        beacons = getattr(self.setup.sensor, "beacons", None)
+        if self.x is not None and beacons is not None and eps.shape == (2 * len(beacons),):
+            K = len(beacons)
+            away = self.x[:2] - np.asarray(beacons, float)          # beacon k -> robot
+            s_r = -np.sign(away @ self.d[:2])                       # d . (p - b_k) > 0: report a shorter range
+            # bearing_k = atan2(b_k - p) - theta + w_b, so the heading estimate is theta - w_b
+            s_b = np.full(K, self.d[2] if self.n_x > 2 else 0.0)
+            return eps * np.r_[s_r, s_b]
+        return np.where(rng.random(eps.shape) < 0.5, -eps, eps)
+
+    def _worst_corner(self, sol) -> np.ndarray:
+        """The vertex of the certified box with the least clearance to a hazard."""
+        if self._target is not None and self._target[0] == id(sol):
+            return self._target[1]
+        box: Box = sol.box
+        corners = box.corners()
+        clear = np.array([hazard_clearance(self.setup, c) for c in corners])
+        # ties (a hazard straight ahead: clearance flat along the other axis) go to the corner on the side
+        # the measurement was biased against, so all three pushes line up
+        along = ((corners - box.center) * self.d > 0).sum(axis=1)
+        near = np.flatnonzero(clear <= clear.min() + 1e-12)
+        worst = corners[near[int(np.argmax(along[near]))]]
+        self._target = (id(sol), worst)
+        return worst
+
+    def _closest(self, candidates_next: np.ndarray, sol) -> int:
+        """Index of the candidate next state nearest (scaled by the box's half-widths) to the worst corner."""
+        box: Box = sol.box
+        scale = np.maximum(box.half_width, 1e-12)
+        t = self._worst_corner(sol)
+        return int(np.argmin((((candidates_next - t) / scale) ** 2).sum(axis=1)))
+
+    def actuator(self, x, u_cmd, sol) -> np.ndarray:
+        """Actuator disturbance w_u in [-eps_u, eps_u] steering the true next state to the worst corner."""
+        setup = self.setup
+        eps_u = np.asarray(setup.eps_u, dtype=np.float64)
+        U = setup.scenario.control_box
+        cand = _signs(self.n_u) * eps_u
+        nxt = np.array([setup.system.step(x, U.clip_point(np.asarray(u_cmd) + w)) for w in cand])
+        return cand[self._closest(nxt, sol)]
+
+    def model_error(self, x, u_applied, sol) -> np.ndarray:
+        """Model error w_x in [-eps_x, eps_x] (systems whose error is additive: the robot)."""
+        setup = self.setup
+        eps_x = np.asarray(setup.eps_x, dtype=np.float64)
+        base = setup.system.step(x, u_applied)
+        cand = _signs(self.n_x) * eps_x
+        return cand[self._closest(base + cand, sol)]
