@@ -139,15 +139,12 @@ class TrackResult:
 
 
 def _clearance(scenario: Scenario, p) -> float:
-    """l_inf distance from a point to the nearest obstacle (negative inside)."""
+    """l_inf distance from a point to the nearest obstacle (negative inside one)."""
     if not scenario.obstacles:
         return float("inf")
-    best = float("inf")
-    for o in scenario.obstacles:
-        gap = np.maximum(o.lower - p[:2], p[:2] - o.upper)
-        d = float(np.max(gap)) if np.any(gap > 0) else float(np.max(gap))
-        best = min(best, d)
-    return best
+    lo = np.stack([o.lower for o in scenario.obstacles])
+    hi = np.stack([o.upper for o in scenario.obstacles])
+    return float(np.min(np.max(np.maximum(lo - p[:2], p[:2] - hi), axis=1)))
 
 
 def _pop_waypoints(setup: TrackingSetup, waypoints: list, box: Box) -> None:
