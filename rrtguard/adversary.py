@@ -28,31 +28,9 @@ __all__ = ["Adversary", "hazard_clearance"]
 
 
 def hazard_clearance(setup, x, border: bool = True) -> float:
-    """Distance from the real robot at state x to the nearest hazard: an obstacle or (``border``) the border of X.
-
-    The point robot: Euclidean distance of (x, y) to the nearest obstacle box and to the border of X's
-    plane (negative, by the penetration depth, inside an obstacle or outside X).  The car: distance of its
-    body polygon to the obstacles and to the border of X (0 on contact; shapely distances are unsigned).
-    """
-    sc = setup.scenario
-    plane = sc.plane_box
-    x = np.asarray(x, dtype=np.float64)
-    if setup.body is None:
-        p = x[:2]
-        best = float(np.min(np.minimum(p - plane.lower, plane.upper - p))) if border else float("inf")
-        for o in sc.obstacles:
-            gap = np.maximum(o.lower - p, p - o.upper)
-            d = float(np.linalg.norm(np.maximum(gap, 0.0))) if np.any(gap > 0) else float(np.max(gap))
-            best = min(best, d)
-        return best
-    from shapely.geometry import box as sbox
-
-    poly = setup.body.polygon(x)
-    frame = sbox(plane.lower[0], plane.lower[1], plane.upper[0], plane.upper[1])
-    best = (poly.distance(frame.exterior) if frame.contains(poly) else 0.0) if border else float("inf")
-    for o in sc.obstacles:
-        best = min(best, poly.distance(sbox(o.lower[0], o.lower[1], o.upper[0], o.upper[1])))
-    return float(best)
+    """Distance from the real robot at state x to the nearest hazard, X's border included by default
+    (``TrackingSetup.clearance``)."""
+    return setup.clearance(x, border=border)
 
 
 def _signs(n: int) -> np.ndarray:

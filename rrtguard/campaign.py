@@ -141,12 +141,7 @@ def run_one(spec: RunSpec) -> dict:
         tr = track(setup, result.reference, seed=spec.seed, disturbance=spec.mode, max_steps=spec.max_steps,
                    retries=spec.retries, adversary=adversary)
         st = tr.guard_ms_stats()
-        clearance = tr.min_clearance
-        if setup.body is not None:   # the car: its body's distance, not its rear axle's (tracking's figure)
-            from .adversary import hazard_clearance
-
-            clearance = min([hazard_clearance(setup, setup.scenario.start, border=False)] +
-                            [hazard_clearance(setup, r["x_next"], border=False) for r in tr.records])
+        clearance = tr.min_clearance  # the car: its body's distance to the obstacles
         rec["clearance_of"] = "body" if setup.body is not None else "point"
         # where the run ended and what it aimed at: enough to find a stuck run's spot again
         last = tr.records[-1] if tr.records else None

@@ -44,6 +44,14 @@ def _np_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
+def _stats(values, keys) -> dict | None:
+    if not values:
+        return None
+    v = np.asarray(values, dtype=float)
+    f = {"median": np.median, "max": np.max}
+    return {k: float(f[k](v)) for k in keys}
+
+
 def _load_inputs(args):
     """Everything the user gave us, validated, before any output is written."""
     from .model import ReluMLP
@@ -166,7 +174,8 @@ def cmd_plan_and_track(args) -> int:
                "guard_ms": {k: v for k, v in tr.guard_ms_stats().items() if k in ("median", "p90", "max")},
                "plan_s": plan_s, "tree_nodes": result.n_nodes, "path_waypoints": len(result.reference),
                "min_clearance": tr.min_clearance, "seed": args.seed, "disturbance": args.disturbance,
-               "encoding": setup.encoding, "guard_binaries": guard.last_n_binaries if hasattr(guard, "last_n_binaries") else None}
+               "encoding": setup.encoding,
+               "guard_binaries": _stats([r["n_binaries"] for r in tr.records], ("median", "max"))}
     if setup.body is not None:
         summary["body_outline"] = setup.body.outline().tolist()
     _json(out / "trace.json", tr.records)

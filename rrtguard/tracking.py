@@ -66,6 +66,30 @@ class TrackingSetup:
                            eps_x=self.eps_x, eps_u=self.eps_u, obstacles=self.guard_obstacles,
                            encoding=kw.pop("encoding", self.encoding), weights=self.weights, **kw)
 
+    def clearance(self, x, border: bool = False) -> float:
+        """Distance from the real robot at state x to the nearest hazard: an obstacle or (``border``) the edge
+        of X's plane.  The point robot: Euclidean distance of (x, y), negative by the penetration depth inside
+        an obstacle; the car: distance of its body polygon (0 on contact; shapely distances are unsigned)."""
+        sc = self.scenario
+        plane = sc.plane_box
+        x = np.asarray(x, dtype=np.float64)
+        if self.body is None:
+            p = x[:2]
+            best = float(np.min(np.minimum(p - plane.lower, plane.upper - p))) if border else float("inf")
+            for o in sc.obstacles:
+                gap = np.maximum(o.lower - p, p - o.upper)
+                d = float(np.linalg.norm(np.maximum(gap, 0.0))) if np.any(gap > 0) else float(np.max(gap))
+                best = min(best, d)
+            return best
+        from shapely.geometry import box as sbox
+
+        poly = self.body.polygon(x)
+        frame = sbox(plane.lower[0], plane.lower[1], plane.upper[0], plane.upper[1])
+        best = (poly.distance(frame.exterior) if frame.contains(poly) else 0.0) if border else float("inf")
+        for o in sc.obstacles:
+            best = min(best, poly.distance(sbox(o.lower[0], o.lower[1], o.upper[0], o.upper[1])))
+        return float(best)
+
     def collides(self, x) -> bool:
         """True when the real robot at state x touches an obstacle (the car: its whole body)."""
         sc = self.scenario
@@ -130,21 +154,12 @@ class TrackResult:
     guard_ms: list[float]            # wall time of every guard.solve call
     records: list[dict] = field(default_factory=list)
     message: str = ""
-    min_clearance: float = float("inf")   # smallest distance of a true state (robot) to an obstacle
+    min_clearance: float = float("inf")   # smallest distance of the real robot (the car: its body) to an obstacle
 
     def guard_ms_stats(self) -> dict:
         g = np.asarray(self.guard_ms) if self.guard_ms else np.zeros(1)
         return {"median": float(np.median(g)), "p90": float(np.percentile(g, 90)),
                 "p99": float(np.percentile(g, 99)), "max": float(np.max(g))}
-
-
-def _clearance(scenario: Scenario, p) -> float:
-    """l_inf distance from a point to the nearest obstacle (negative inside one)."""
-    if not scenario.obstacles:
-        return float("inf")
-    lo = np.stack([o.lower for o in scenario.obstacles])
-    hi = np.stack([o.upper for o in scenario.obstacles])
-    return float(np.min(np.max(np.maximum(lo - p[:2], p[:2] - hi), axis=1)))
 
 
 def _pop_waypoints(setup: TrackingSetup, waypoints: list, box: Box) -> None:
@@ -202,7 +217,7 @@ def track(setup: TrackingSetup, reference: np.ndarray, *, seed: int = 0, disturb
     x = np.asarray(sc.start, float).copy()
     prior: Box | None = None
     res = TrackResult("step_limit", False, 0, 0, 0, 0, [])
-    res.min_clearance = _clearance(sc, x)
+    res.min_clearance = setup.clearance(x)
     for k in range(max_steps):
         x_ref = _target(setup, waypoints, prior)
         sol, meas = None, None
@@ -237,7 +252,7 @@ def track(setup: TrackingSetup, reference: np.ndarray, *, seed: int = 0, disturb
         rec = {"k": k, "x": x.tolist(), "y": meas.y.tolist(), "eps_y": meas.eps_y.tolist(), "x_ref": x_ref.tolist(),
                "u_cmd": u_cmd.tolist(), "u_applied": u_applied.tolist(), "box_lower": box.lower.tolist(),
                "box_upper": box.upper.tolist(), "x_next": x_next.tolist(), "objective": float(sol.objective),
-               "guard_ms": res.guard_ms[-1]}
+               "guard_ms": res.guard_ms[-1], "n_binaries": int(sol.n_binaries)}
         if "polygon" in meas.info:
             rec["polygon"] = [list(p) for p in meas.info["polygon"].exterior.coords]
         res.records.append(rec)
@@ -246,7 +261,7 @@ def track(setup: TrackingSetup, reference: np.ndarray, *, seed: int = 0, disturb
             res.box_escapes += 1
         if setup.collides(x_next) or not sc.state_box.contains(x_next):
             res.collisions += 1
-        res.min_clearance = min(res.min_clearance, _clearance(sc, x_next))
+        res.min_clearance = min(res.min_clearance, setup.clearance(x_next))
         prior = box
         _pop_waypoints(setup, waypoints, box)
         x = x_next
