@@ -96,6 +96,7 @@ class MilpData:
     row_hi: np.ndarray
     sense: np.ndarray        # per row: 0 '=', 1 '<=', 2 '>='
     cols: dict = field(default_factory=dict)   # named column index arrays (u, x_lo, x_hi, ...)
+    blocks: dict = field(default_factory=dict)  # tagged blocks of the builder (``CompactTemplate``)
 
     @property
     def n_row(self) -> int:
@@ -121,59 +122,80 @@ def _cs(*cols):
 
 
 def _ci(*cols):
-    """Column stack of index arrays."""
-    return np.stack(cols, axis=1)
+    """Column stack of index arrays (np.stack costs more than the copies for these tiny blocks)."""
+    out = np.empty((cols[0].size, len(cols)), dtype=np.result_type(*cols))
+    for k, c in enumerate(cols):
+        out[:, k] = c
+    return out
 
 
 class _Builder:
     def __init__(self):
         self.n = 0
-        self.lo, self.hi, self.int_ = [], [], []
-        self.r_cols, self.r_vals, self.r_par, self.r_cnt = [], [], [], []
-        self.rhs, self.sense = [], []
+        self.lo, self.hi, self.int_, self.sizes = [], [], [], []
+        self.r_cols, self.r_vals, self.r_par, self.r_m, self.r_k = [], [], [], [], []
+        self.rhs, self.sense = [], []  # per block: rhs (m,), sense (expanded per row in ``finish``)
+        self.n_rows = self.n_nz = 0
+        self.tags = {}  # tag -> column indices (var) or (first row, rows, entries per row, first entry) (rows)
 
-    def var(self, lo, hi, integer=False) -> np.ndarray:
+    def var(self, lo, hi, integer=False, tag=None) -> np.ndarray:
         lo = np.asarray(lo, dtype=np.float64).reshape(-1)
         hi = np.asarray(hi, dtype=np.float64).reshape(-1)
         idx = np.arange(self.n, self.n + lo.size)
         self.n += lo.size
         self.lo.append(lo)
         self.hi.append(hi)
-        self.int_.append(np.full(lo.size, integer))
+        self.int_.append(integer)
+        self.sizes.append(lo.size)
+        if tag is not None:
+            self.tags[tag] = idx
         return idx
 
-    def rows(self, cols, vals, sense, rhs, param=None):
+    def rows(self, cols, vals, sense, rhs, param=None, tag=None):
         """m rows of k entries each: sum_k vals[r, k] z[cols[r, k]] (sense) rhs[r]."""
         m, k = cols.shape
+        if tag is not None:
+            self.tags[tag] = (self.n_rows, m, k, self.n_nz)
         if m == 0:
             return
+        self.n_rows += m
+        self.n_nz += m * k
         vals = np.asarray(vals, dtype=np.float64)
         if vals.shape != cols.shape:
-            vals = np.broadcast_to(vals, cols.shape)
+            v = np.empty(cols.shape)
+            v[...] = vals
+            vals = v
         self.r_cols.append(cols.reshape(-1))
         self.r_vals.append(vals.reshape(-1))
-        self.r_par.append(np.zeros(m * k, bool) if param is None else
+        self.r_par.append(None if param is None else
                           np.broadcast_to(np.asarray(param, bool), cols.shape).reshape(-1))
-        self.r_cnt.append(np.full(m, k))
+        self.r_m.append(m)
+        self.r_k.append(k)
         rhs = np.asarray(rhs, dtype=np.float64)
         self.rhs.append(rhs if rhs.shape == (m,) else np.full(m, rhs))
-        self.sense.append(np.full(m, sense))
+        self.sense.append(sense)
 
     def finish(self, c, cols) -> MilpData:
-        cnt = np.concatenate(self.r_cnt)
-        sense = np.concatenate(self.sense)
+        cnt = np.repeat(np.array(self.r_k, dtype=np.int64), self.r_m)
+        sense = np.repeat(np.array(self.sense, dtype=np.int64), self.r_m)
         rhs = np.concatenate(self.rhs)
+        param = np.zeros(self.n_nz, bool)
+        z = 0
+        for p, m, k in zip(self.r_par, self.r_m, self.r_k):
+            if p is not None:
+                param[z:z + m * k] = p
+            z += m * k
         row_lo = np.where(sense == _LE, -np.inf, rhs)
         row_hi = np.where(sense == _GE, np.inf, rhs)
         indptr = np.zeros(cnt.size + 1, dtype=np.int64)
         np.cumsum(cnt, out=indptr[1:])
         return MilpData(n_col=self.n, c=c, col_lo=np.concatenate(self.lo), col_hi=np.concatenate(self.hi),
-                        integer=np.concatenate(self.int_), indptr=indptr, indices=np.concatenate(self.r_cols),
-                        values=np.concatenate(self.r_vals), param=np.concatenate(self.r_par),
-                        row_lo=row_lo, row_hi=row_hi, sense=sense, cols=cols)
+                        integer=np.repeat(np.array(self.int_, dtype=bool), self.sizes), indptr=indptr,
+                        indices=np.concatenate(self.r_cols), values=np.concatenate(self.r_vals), param=param,
+                        row_lo=row_lo, row_hi=row_hi, sense=sense, cols=cols, blocks=self.tags)
 
 
-def _affine_rows(B: _Builder, W, bias, out_cols, lo_cols, hi_cols, const_lo, const_hi, upper: bool):
+def _affine_rows(B: _Builder, W, bias, out_cols, lo_cols, hi_cols, const_lo, const_hi, upper: bool, tag=None):
     """Rows out = W+ lo + W- hi + bias (``upper``: W+ hi + W- lo + bias), eq. mip_struct_linear / mip_struct_out.
 
     The input vector's first entries may be constants (the measured state box, eq. mip_input_x): they
@@ -182,17 +204,26 @@ def _affine_rows(B: _Builder, W, bias, out_cols, lo_cols, hi_cols, const_lo, con
     n_const = const_lo.size
     Wc, Wv = W[:, :n_const], W[:, n_const:]
     pos = Wv >= 0
-    src = np.where(pos, hi_cols[None, :], lo_cols[None, :]) if upper else np.where(pos, lo_cols[None, :], hi_cols[None, :])
-    cols = np.hstack([out_cols[:, None], src])
-    vals = np.hstack([np.ones((W.shape[0], 1)), -Wv])
+    m, nv = Wv.shape
+    cols = np.empty((m, nv + 1), dtype=np.result_type(out_cols, lo_cols, hi_cols))  # [out | inputs]
+    cols[:, 0] = out_cols
     if upper:
+        np.copyto(cols[:, 1:], np.where(pos, hi_cols[None, :], lo_cols[None, :]))
+    else:
+        np.copyto(cols[:, 1:], np.where(pos, lo_cols[None, :], hi_cols[None, :]))
+    vals = np.empty((m, nv + 1))
+    vals[:, 0] = 1.0
+    np.negative(Wv, out=vals[:, 1:])
+    if not n_const:
+        const = np.zeros(m)
+    elif upper:
         const = np.maximum(Wc, 0) @ const_hi + np.minimum(Wc, 0) @ const_lo
     else:
         const = np.maximum(Wc, 0) @ const_lo + np.minimum(Wc, 0) @ const_hi
-    B.rows(cols, vals, _EQ, bias + const)
+    B.rows(cols, vals, _EQ, bias + const, tag=tag)
 
 
-def _compact_relu(B: _Builder, enc, W, bias, L, H, lo_cols, hi_cols, const_lo, const_hi):
+def _compact_relu(B: _Builder, enc, W, bias, L, H, lo_cols, hi_cols, const_lo, const_hi, i=0):
     """One hidden layer with stable neurons substituted out (the highspy backend's layout; it may change
     per step): an inactive neuron (H <= 0) is the constant 0 and gets no variable; an active one (L >= 0)
     is its own pre-activation interval (a = hat a, b = hat b); only unstable ones get ReLU rows and binaries
@@ -200,10 +231,10 @@ def _compact_relu(B: _Builder, enc, W, bias, L, H, lo_cols, hi_cols, const_lo, c
     n = W.shape[0]
     on, off = L >= 0, H <= 0
     live = np.flatnonzero(~off)
-    ah = B.var(L[live], H[live])
-    bh = B.var(L[live], H[live])
-    _affine_rows(B, W[live], bias[live], ah, lo_cols, hi_cols, const_lo, const_hi, upper=False)
-    _affine_rows(B, W[live], bias[live], bh, lo_cols, hi_cols, const_lo, const_hi, upper=True)
+    ah = B.var(L[live], H[live], tag=("ah", i))
+    bh = B.var(L[live], H[live], tag=("bh", i))
+    _affine_rows(B, W[live], bias[live], ah, lo_cols, hi_cols, const_lo, const_hi, upper=False, tag=("aff_lo", i))
+    _affine_rows(B, W[live], bias[live], bh, lo_cols, hi_cols, const_lo, const_hi, upper=True, tag=("aff_hi", i))
     a = np.zeros(n, dtype=np.int64)  # dead entries point at column 0 with weight 0 in the next layer
     b = np.zeros(n, dtype=np.int64)
     act = on[live]
@@ -212,17 +243,17 @@ def _compact_relu(B: _Builder, enc, W, bias, L, H, lo_cols, hi_cols, const_lo, c
     if un.any():
         Lu, Hu, ahu, bhu = L[live][un], H[live][un], ah[un], bh[un]
         m = Lu.size
-        au = B.var(np.zeros(m), Hu)
-        bu = B.var(np.zeros(m), Hu)
+        au = B.var(np.zeros(m), Hu, tag=("au", i))
+        bu = B.var(np.zeros(m), Hu, tag=("bu", i))
         B.rows(_ci(au, ahu), _ROW_PM, _GE, 0.0)                          # a >= hat a
         B.rows(_ci(bu, bhu), _ROW_PM, _GE, 0.0)                          # b >= hat b
         dA = B.var(np.zeros(m), np.ones(m), integer=True)                # [hat a >= 0]
-        B.rows(_ci(au, ahu, dA), _cs(1.0, -1.0, -Lu), _LE, -Lu)          # a <= hat a - L(1 - dA)
-        B.rows(_ci(au, dA), _cs(1.0, -Hu), _LE, 0.0)                     # a <= H dA
+        B.rows(_ci(au, ahu, dA), _cs(1.0, -1.0, -Lu), _LE, -Lu, tag=("hA", i))  # a <= hat a - L(1 - dA)
+        B.rows(_ci(au, dA), _cs(1.0, -Hu), _LE, 0.0, tag=("HdA", i))            # a <= H dA
         if enc == "tight":
             dB = B.var(np.zeros(m), np.ones(m), integer=True)            # [hat b >= 0]
-            B.rows(_ci(bu, bhu, dB), _cs(1.0, -1.0, -Lu), _LE, -Lu)
-            B.rows(_ci(bu, dB), _cs(1.0, -Hu), _LE, 0.0)
+            B.rows(_ci(bu, bhu, dB), _cs(1.0, -1.0, -Lu), _LE, -Lu, tag=("hB", i))
+            B.rows(_ci(bu, dB), _cs(1.0, -Hu), _LE, 0.0, tag=("HdB", i))
             B.rows(_ci(dA, dB), _ROW_PM, _LE, 0.0)
         a[live[un]], b[live[un]] = au, bu
     return a, b, off
@@ -281,7 +312,7 @@ def assemble(spec: MilpSpec, step: StepData) -> MilpData:
         if dead is not None:
             W = np.where(dead[None, :], 0.0, W)  # zero entries are dropped by the backend
         if spec.compact and not paper:
-            lo_cols, hi_cols, dead = _compact_relu(B, enc, W, bias, L, H, lo_cols, hi_cols, const_lo, const_hi)
+            lo_cols, hi_cols, dead = _compact_relu(B, enc, W, bias, L, H, lo_cols, hi_cols, const_lo, const_hi, i)
             const_lo = const_hi = np.zeros(0)
             continue
         ah = B.var(L, H)
@@ -326,10 +357,10 @@ def assemble(spec: MilpSpec, step: StepData) -> MilpData:
     W, bias = layers[-1]
     if dead is not None:
         W = np.where(dead[None, :], 0.0, W)
-    x_lo = B.var(step.big_lo, step.big_hi)
-    x_hi = B.var(step.big_lo, step.big_hi)
-    _affine_rows(B, W, bias - spec.eps_x, x_lo, lo_cols, hi_cols, const_lo, const_hi, upper=False)
-    _affine_rows(B, W, bias + spec.eps_x, x_hi, lo_cols, hi_cols, const_lo, const_hi, upper=True)
+    x_lo = B.var(step.big_lo, step.big_hi, tag="x_lo")
+    x_hi = B.var(step.big_lo, step.big_hi, tag="x_hi")
+    _affine_rows(B, W, bias - spec.eps_x, x_lo, lo_cols, hi_cols, const_lo, const_hi, upper=False, tag="out_lo")
+    _affine_rows(B, W, bias + spec.eps_x, x_hi, lo_cols, hi_cols, const_lo, const_hi, upper=True, tag="out_hi")
 
     # --- obstacles, eq. mip_out_unsafe: per slot and dimension d1 = "box below", d2 = "box above" -----
     K = spec.n_slots
@@ -341,8 +372,8 @@ def assemble(spec: MilpSpec, step: StepData) -> MilpData:
         else:
             d1_hi = (step.can_lo & act).astype(float)
             d2_hi = (step.can_hi & act).astype(float)
-        d1 = B.var(np.zeros(K * n_x), d1_hi.reshape(-1), integer=True).reshape(K, n_x)
-        d2 = B.var(np.zeros(K * n_x), d2_hi.reshape(-1), integer=True).reshape(K, n_x)
+        d1 = B.var(np.zeros(K * n_x), d1_hi.reshape(-1), integer=True, tag="d1").reshape(K, n_x)
+        d2 = B.var(np.zeros(K * n_x), d2_hi.reshape(-1), integer=True, tag="d2").reshape(K, n_x)
         d1f, d2f = d1.reshape(-1), d2.reshape(-1)
         xl = np.broadcast_to(x_lo, (K, n_x)).reshape(-1)
         xh = np.broadcast_to(x_hi, (K, n_x)).reshape(-1)
@@ -352,21 +383,192 @@ def assemble(spec: MilpSpec, step: StepData) -> MilpData:
         bhi = np.broadcast_to(big_hi, (K, n_x)).reshape(-1)
         p = np.array([[False, True]])
         # x_hi <= big_hi + (o_lo - big_hi) d1 ;  x_lo >= big_lo + (o_hi - big_lo) d2
-        B.rows(_ci(xh, d1f), _cs(1.0, -(olo - bhi)), _LE, bhi, p)
-        B.rows(_ci(xl, d2f), _cs(1.0, -(ohi - blo)), _GE, blo, p)
+        B.rows(_ci(xh, d1f), _cs(1.0, -(olo - bhi)), _LE, bhi, p, tag="obs_hi")
+        B.rows(_ci(xl, d2f), _cs(1.0, -(ohi - blo)), _GE, blo, p, tag="obs_lo")
         if paper:  # the printed form also pins the box against the obstacle when d = 0 (redundant)
             B.rows(_ci(xh, d1f), _cs(1.0, olo - blo), _GE, olo, p)
             B.rows(_ci(xl, d2f), _cs(1.0, ohi - bhi), _LE, ohi, p)
         B.rows(_ci(d1f, d2f), _ROW_PP, _LE, 1.0)
-        B.rows(np.hstack([d1, d2]), 1.0, _GE, step.active.astype(float))
+        B.rows(np.hstack([d1, d2]), 1.0, _GE, step.active.astype(float), tag="cover")
 
     # --- objective, eq. mip_objective: lambda >= |x_lo - x_ref|, |x_hi - x_ref| ------------------------
     lam_hi = np.maximum(np.abs(step.big_hi - step.x_ref), np.abs(step.big_lo - step.x_ref)) + 1.0
-    lam = B.var(np.zeros(n_x), lam_hi)
+    lam = B.var(np.zeros(n_x), lam_hi, tag="lam")
     xr = step.x_ref
-    for xc in (x_lo, x_hi):
-        B.rows(_ci(lam, xc), _ROW_PM, _GE, -xr)
-        B.rows(_ci(lam, xc), _ROW_PP, _GE, xr)
+    for q, xc in enumerate((x_lo, x_hi)):
+        B.rows(_ci(lam, xc), _ROW_PM, _GE, -xr, tag=("obj_m", q))
+        B.rows(_ci(lam, xc), _ROW_PP, _GE, xr, tag=("obj_p", q))
     c = np.zeros(B.n)
     c[lam] = spec.weights
     return B.finish(c, {"u": u, "x_lo": x_lo, "x_hi": x_hi, "lam": lam})
+
+
+# --- per-layout cache of the compact (highspy) model ----------------------------------------------------
+# The compact layout depends on the step only through which neurons are stable (inactive / active) and the
+# number of obstacle slots.  For a layout seen before, ``CompactTemplate.fill`` writes the step's numbers
+# into the stored structure instead of rebuilding it; the arrays it gives are bit for bit those of
+# ``assemble`` with exact zeros dropped (what the highspy backend passes), which the template checks on
+# the step it is built from.  A step-dependent coefficient that is exactly zero (an obstacle face on the
+# edge of the shrunk X) is dropped per step.
+
+
+def layout_key(spec: MilpSpec, step: StepData):
+    """The key of the compact layout of this step, or None when the layout is not cached (paper, fixed)."""
+    if not spec.compact or spec.encoding == "paper":
+        return None
+    key = [spec.encoding, CLIP_CUTS, spec.n_slots, spec.n_x]
+    for L, H in step.pre:
+        key.append((L >= 0).tobytes())
+        key.append((H <= 0).tobytes())
+    return tuple(key)
+
+
+class CompactTemplate:
+    """The structure of one compact layout and the positions of its step-dependent numbers."""
+
+    def __init__(self, spec: MilpSpec, step: StepData, d: MilpData):
+        blk = d.blocks
+        self.n_col, self.c, self.integer, self.sense, self.cols = d.n_col, d.c, d.integer, d.sense, d.cols
+        self.col_lo, self.col_hi, self.row_lo, self.row_hi = d.col_lo, d.col_hi, d.row_lo, d.row_hi
+        self.tight = spec.encoding == "tight"
+        self.ok = True
+
+        def rsl(tag):
+            r0, m, _, _ = blk[tag]
+            return slice(r0, r0 + m)
+
+        def vpos(tag, entry):  # step-dependent entries (positions in d.values)
+            r0, m, k, z0 = blk[tag]
+            return z0 + k * np.arange(m) + entry
+
+        def csl(tag):
+            idx = blk[tag]
+            return slice(int(idx[0]), int(idx[0]) + idx.size) if idx.size else slice(0, 0)
+
+        vp = []
+        self.layers = []
+        layers = spec.model.layers
+        for i, (L, H) in enumerate(step.pre):
+            live = np.flatnonzero(~(H <= 0))
+            on = (L >= 0)[live]
+            lay = {"live": live, "ah": csl(("ah", i)), "bh": csl(("bh", i)), "aff": None, "un": None}
+            if i == 0:  # the only layer whose inputs include the measured state (constants)
+                W, bias = layers[0]
+                Wc = W[live][:, :spec.n_x]
+                lay["aff"] = (np.maximum(Wc, 0), np.minimum(Wc, 0), bias[live], rsl(("aff_lo", i)),
+                              rsl(("aff_hi", i)))
+            if not on.all():
+                un = live[~on]
+                lay["un"] = (un, csl(("au", i)), csl(("bu", i)), rsl(("hA", i)),
+                             rsl(("hB", i)) if self.tight else None)
+                vp += [vpos(("hA", i), 2), vpos(("HdA", i), 1)]
+                if self.tight:
+                    vp += [vpos(("hB", i), 2), vpos(("HdB", i), 1)]
+            self.layers.append(lay)
+        self.out = None
+        if not step.pre:  # no hidden layer: the output rows carry the constants
+            W, bias = layers[-1]
+            Wc = W[:, :spec.n_x]
+            self.out = (np.maximum(Wc, 0), np.minimum(Wc, 0), bias - spec.eps_x, bias + spec.eps_x,
+                        rsl("out_lo"), rsl("out_hi"))
+        self.x_lo, self.x_hi, self.lam = csl("x_lo"), csl("x_hi"), csl("lam")
+        self.K = spec.n_slots
+        if self.K:
+            self.d1, self.d2 = csl("d1"), csl("d2")
+            self.obs_hi, self.obs_lo, self.cover = rsl("obs_hi"), rsl("obs_lo"), rsl("cover")
+            vp += [vpos("obs_hi", 1), vpos("obs_lo", 1)]
+        self.obj = [rsl(("obj_m", 0)), rsl(("obj_p", 0)), rsl(("obj_m", 1)), rsl(("obj_p", 1))]
+        vp = np.concatenate(vp) if vp else np.zeros(0, dtype=np.int64)
+        # exact zeros are dropped, except in step-dependent entries (``fill`` drops those per step)
+        keep = d.values != 0.0
+        keep[vp] = True
+        rows = np.repeat(np.arange(d.n_row), np.diff(d.indptr))[keep]
+        self.row_of, self.n_row = rows, d.n_row
+        self.indptr = np.zeros(d.n_row + 1, dtype=np.int64)
+        np.cumsum(np.bincount(rows, minlength=d.n_row), out=self.indptr[1:])
+        self.indices, self.param, self.values = d.indices[keep], d.param[keep], d.values[keep]
+        self.vpos = (np.cumsum(keep) - 1)[vp]  # their positions among the kept entries
+        # the template must reproduce the step it was built from exactly (zeros dropped, as in highspy)
+        f = self.fill(step)
+        keep = d.values != 0.0
+        counts = np.bincount(np.repeat(np.arange(d.n_row), np.diff(d.indptr))[keep], minlength=d.n_row)
+        indptr = np.zeros(d.n_row + 1, dtype=np.int64)
+        np.cumsum(counts, out=indptr[1:])
+        self.ok = all(a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes() for a, b in (
+            (f.col_lo, d.col_lo), (f.col_hi, d.col_hi), (f.row_lo, d.row_lo), (f.row_hi, d.row_hi),
+            (f.values, d.values[keep]), (f.indices, d.indices[keep]), (f.indptr, indptr)))
+
+    def fill(self, step: StepData) -> MilpData:
+        """This step's model in the stored layout, exact zeros dropped (as the highspy backend would)."""
+        cl, ch = self.col_lo.copy(), self.col_hi.copy()
+        rl, rh = self.row_lo.copy(), self.row_hi.copy()
+        dv = []
+        for lay, (L, H) in zip(self.layers, step.pre):
+            live = lay["live"]
+            Ll, Hl = L[live], H[live]
+            cl[lay["ah"]] = Ll
+            ch[lay["ah"]] = Hl
+            cl[lay["bh"]] = Ll
+            ch[lay["bh"]] = Hl
+            if lay["aff"] is not None:
+                Wp, Wn, b, s_lo, s_hi = lay["aff"]
+                r = b + (Wp @ step.a0x + Wn @ step.b0x)
+                rl[s_lo] = r
+                rh[s_lo] = r
+                r = b + (Wp @ step.b0x + Wn @ step.a0x)
+                rl[s_hi] = r
+                rh[s_hi] = r
+            if lay["un"] is not None:
+                un, s_au, s_bu, s_hA, s_hB = lay["un"]
+                nL, Hu = -L[un], H[un]
+                ch[s_au] = Hu
+                ch[s_bu] = Hu
+                rh[s_hA] = nL
+                dv += [nL, -Hu]
+                if s_hB is not None:
+                    rh[s_hB] = nL
+                    dv += [nL, -Hu]
+        if self.out is not None:
+            Wp, Wn, b_lo, b_hi, s_lo, s_hi = self.out
+            r = b_lo + (Wp @ step.a0x + Wn @ step.b0x)
+            rl[s_lo] = r
+            rh[s_lo] = r
+            r = b_hi + (Wp @ step.b0x + Wn @ step.a0x)
+            rl[s_hi] = r
+            rh[s_hi] = r
+        big_lo, big_hi = step.big_lo, step.big_hi
+        for s in (self.x_lo, self.x_hi):
+            cl[s] = big_lo
+            ch[s] = big_hi
+        if self.K:
+            act = step.active[:, None]
+            ch[self.d1] = (step.can_lo & act).reshape(-1)
+            ch[self.d2] = (step.can_hi & act).reshape(-1)
+            bhi = np.broadcast_to(big_hi[None, :], step.obs_lo.shape).reshape(-1)
+            blo = np.broadcast_to(big_lo[None, :], step.obs_hi.shape).reshape(-1)
+            dv += [-(step.obs_lo.reshape(-1) - bhi), -(step.obs_hi.reshape(-1) - blo)]
+            rh[self.obs_hi] = bhi
+            rl[self.obs_lo] = blo
+            rl[self.cover] = step.active
+        xr = step.x_ref
+        ch[self.lam] = np.maximum(np.abs(big_hi - xr), np.abs(big_lo - xr)) + 1.0
+        m0, p0, m1, p1 = self.obj
+        nxr = -xr
+        rl[m0] = nxr
+        rl[p0] = xr
+        rl[m1] = nxr
+        rl[p1] = xr
+        vals, indptr, indices, param = self.values, self.indptr, self.indices, self.param
+        if dv:
+            dv = np.concatenate(dv)
+            vals = vals.copy()
+            vals[self.vpos] = dv
+            if not dv.all():  # a big-M coefficient that is exactly 0 this step: drop it
+                keep = np.ones(vals.size, bool)
+                keep[self.vpos[dv == 0.0]] = False
+                indptr = np.zeros(self.n_row + 1, dtype=np.int64)
+                np.cumsum(np.bincount(self.row_of[keep], minlength=self.n_row), out=indptr[1:])
+                vals, indices, param = vals[keep], indices[keep], param[keep]
+        return MilpData(n_col=self.n_col, c=self.c, col_lo=cl, col_hi=ch, integer=self.integer,
+                        indptr=indptr, indices=indices, values=vals, param=param,
+                        row_lo=rl, row_hi=rh, sense=self.sense, cols=self.cols)

@@ -25,7 +25,7 @@ import numpy as np
 from ..boxes import Box, as_vector
 from ..model import ReluMLP
 from .certificate import Certificate, certify_arrays, stack_obstacles
-from .formulation import ENCODINGS, MilpSpec, StepData, assemble
+from .formulation import ENCODINGS, CompactTemplate, MilpSpec, StepData, assemble, layout_key
 
 __all__ = ["SafetyGuard", "GuardResult", "BACKENDS"]
 
@@ -33,6 +33,7 @@ BACKENDS = ("highs", "cvxpy")
 STATUSES = ("optimal", "infeasible", "uncertified", "error")
 _TOL = 1e-9          # HiGHS primal/MIP feasibility and integrality tolerance
 _STRTREE_MIN = 64    # below this many obstacles a vectorised scan beats the tree
+_MAX_LAYOUTS = 256   # compact layouts kept per guard (``CompactTemplate``)
 
 
 @dataclass
@@ -121,6 +122,8 @@ class SafetyGuard:
         self.n_slots = n_obs if not prefilter else (min(n_obs, 8) if n_slots is None else int(n_slots))
         self._backend = None
         self._spec = None
+        self._specs = {}     # (n_slots, compact) -> MilpSpec for the highspy backend's per-step slot count
+        self._layouts = {}   # layout key -> CompactTemplate
         self.rebuilds = 0
         self._make_backend(self.n_slots)
         self.build_ms = (time.perf_counter() - t0) * 1e3
@@ -227,6 +230,32 @@ class SafetyGuard:
                         obs_lo=obs_lo, obs_hi=obs_hi, active=active,
                         can_lo=obs_lo >= big_lo, can_hi=obs_hi <= big_hi)
 
+    def _slot_spec(self, n_slots: int) -> MilpSpec:
+        key = (n_slots, self._spec.compact)
+        spec = self._specs.get(key)
+        if spec is None:
+            spec = self._specs[key] = MilpSpec(self.model, self.control_box.lower, self.control_box.upper,
+                                               self.eps_x, self.eps_u, self.weights, self.encoding, n_slots,
+                                               self._spec.compact)
+        return spec
+
+    def _assemble(self, spec: MilpSpec, step: StepData):
+        """``assemble``, or for a compact layout seen before its stored template filled with this step's
+        numbers (the same arrays the highspy backend would pass; see ``formulation.CompactTemplate``)."""
+        key = layout_key(spec, step)
+        if key is None:
+            return assemble(spec, step)
+        t = self._layouts.get(key)
+        if t is not None:
+            return t.fill(step)
+        d = assemble(spec, step)
+        t = CompactTemplate(spec, step, d)
+        if t.ok:
+            if len(self._layouts) >= _MAX_LAYOUTS:
+                self._layouts.clear()
+            self._layouts[key] = t
+        return d
+
     def _fail(self, status, msg, t0, n_bin=0, solver_ms=0.0, n_obs=0, milp_box=None, milp_obj=float("nan"),
               cert=None) -> GuardResult:
         total = (time.perf_counter() - t0) * 1e3
@@ -260,10 +289,8 @@ class SafetyGuard:
             else:
                 n_slots = cand.size  # highspy takes a fresh model each step: no empty slots needed
             step = self._step_data(a0x, b0x, xr, cand, n_slots, pre, (r_lo, r_hi))
-            spec = self._spec if n_slots == self._spec.n_slots else MilpSpec(
-                self.model, self.control_box.lower, self.control_box.upper, self.eps_x, self.eps_u, self.weights,
-                self.encoding, n_slots, self._spec.compact)
-            data = assemble(spec, step)
+            spec = self._spec if n_slots == self._spec.n_slots else self._slot_spec(n_slots)
+            data = self._assemble(spec, step)
             n_bin = data.n_free_binaries()
             out = self._backend.solve(data)
         except Exception as exc:  # never raise mid-run on solver or modelling trouble

@@ -1,0 +1,82 @@
+"""The highspy backend's per-layout cache (formulation.CompactTemplate): a filled template is bit for bit
+the model ``assemble`` writes (with exact zeros dropped), and the guard's results do not depend on it."""
+import dataclasses
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from rrtguard.control import formulation as F
+from test_guard_helpers import make_guard, random_problem
+
+SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow])
+ARRAYS = ("col_lo", "col_hi", "row_lo", "row_hi", "values", "indices", "indptr", "c", "integer")
+
+
+def _dropped(d):
+    """``d`` with exact zeros dropped, as the highspy backend passes it."""
+    keep = d.values != 0.0
+    rows = np.repeat(np.arange(d.n_row), np.diff(d.indptr))
+    indptr = np.zeros(d.n_row + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows[keep], minlength=d.n_row), out=indptr[1:])
+    return dataclasses.replace(d, indptr=indptr, indices=d.indices[keep], values=d.values[keep])
+
+
+def _same(a, b):
+    return a.n_col == b.n_col and all(getattr(a, k).tobytes() == getattr(b, k).tobytes() for k in ARRAYS)
+
+
+def _steps(p, n, seed):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        y = p["y"] + rng.uniform(-0.3, 0.3, p["y"].size)
+        yield y, p["eps_y"], p["x_ref"] + rng.uniform(-0.3, 0.3, p["y"].size)
+
+
+@settings(max_examples=40, **SETTINGS)
+@given(seed=st.integers(0, 10**6), n_x=st.sampled_from([2, 3]), hidden=st.sampled_from([(3,), (5,), (4, 3)]),
+       n_obs=st.integers(0, 4), enc=st.sampled_from(["fast", "tight"]))
+def test_cached_layout_equals_fresh_assembly(seed, n_x, hidden, n_obs, enc):
+    p = random_problem(seed, n_x, hidden, n_obs)
+    a = make_guard(p, encoding=enc)
+    b = make_guard(p, encoding=enc)
+    b._assemble = F.assemble  # no cache
+    seen = []
+    orig = a._assemble
+
+    def spy(spec, step):
+        d = orig(spec, step)
+        seen.append((d, F.assemble(spec, step)))
+        return d
+
+    a._assemble = spy
+    for y, ey, xr in list(_steps(p, 6, seed)) * 2:  # every layout is seen at least twice
+        ra, rb = a.solve(y, ey, xr), b.solve(y, ey, xr)
+        assert ra.status == rb.status and ra.n_binaries == rb.n_binaries
+        if ra.status == "optimal":
+            assert ra.objective == rb.objective and ra.milp_objective == rb.milp_objective
+            assert np.array_equal(ra.u, rb.u)
+    assert a._layouts or not seen  # (no MILP when every reachable box leaves X)
+    for d, fresh in seen:
+        assert _same(_dropped(d), _dropped(fresh))  # a miss returns the unfiltered arrays
+
+
+def test_zero_coefficient_is_dropped_per_step():
+    p = random_problem(3, 2, (4,), 3)
+    g = make_guard(p)
+    captured = []
+    orig = g._assemble
+    g._assemble = lambda spec, step: captured.append((spec, step)) or orig(spec, step)
+    g.solve(p["y"], p["eps_y"], p["x_ref"])
+    spec, step = next((s, st) for s, st in captured if s.n_slots)
+    t = F.CompactTemplate(spec, step, F.assemble(spec, step))
+    assert t.ok and _same(t.fill(step), _dropped(F.assemble(spec, step)))
+    obs_lo = step.obs_lo.copy()
+    obs_lo[0, 0] = step.big_hi[0]  # the big-M coefficient o_lo - big_hi of slot 0 is exactly 0
+    step0 = dataclasses.replace(step, obs_lo=obs_lo)
+    fresh = F.assemble(spec, step0)
+    assert not fresh.values.all()
+    f = t.fill(step0)
+    assert f.values.all() and _same(f, _dropped(fresh))
+    t0 = F.CompactTemplate(spec, step0, fresh)  # a template built on such a step serves the others
+    assert t0.ok and _same(t0.fill(step), _dropped(F.assemble(spec, step)))
