@@ -27,7 +27,10 @@ BASE_SEARCH = {"mip_heuristic_run_feasibility_jump": False, "mip_heuristic_effor
 LEAN_SEARCH = {"mip_heuristic_run_feasibility_jump": False, "mip_heuristic_effort": 0.0,
                "mip_heuristic_run_rins": False, "mip_heuristic_run_rens": False,
                "mip_heuristic_run_root_reduced_cost": False, "mip_allow_cut_separation_at_nodes": False,
-               "mip_detect_symmetry": False, "mip_pscost_minreliable": 0, "mip_allow_restart": False}
+               "mip_detect_symmetry": False, "mip_pscost_minreliable": 0,
+               # mip_allow_restart = False made HiGHS 1.16 return a suboptimal point as optimal (objective
+               # 3.5952 vs 3.5892 on test_random_nets_sound_and_exact, seed 526, hidden (6, 5)): keep restarts
+               "mip_allow_restart": True}
 SMALL_MAX_BINARIES = 6
 
 
@@ -116,7 +119,7 @@ class HighsBackend:
         ms = h.getModelStatus()
         if ms == self._ok:
             z = np.array(h.getSolution().col_value)
-            return SolveOutcome("optimal", z, h.getInfo().objective_function_value, solver_ms)
+            return SolveOutcome("optimal", z, h.getObjectiveValue(), solver_ms)  # = info.objective_function_value
         if ms in self._infeasible or ms == self._maybe_inf:
             return SolveOutcome("infeasible", solver_ms=solver_ms, message="HiGHS: the MILP is infeasible "
                                 "(no control keeps the certified box inside X and off every obstacle)")
