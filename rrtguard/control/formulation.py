@@ -423,6 +423,17 @@ def layout_key(spec: MilpSpec, step: StepData):
     return tuple(key)
 
 
+def _fill_affine_rhs(rl, rh, Wp, Wn, b_lo, b_hi, s_lo, s_hi, step) -> None:
+    """Equality right-hand sides of an affine layer fed by the measured box's constant state part:
+    lower rows get b_lo + W+ a0x + W- b0x, upper rows b_hi + W+ b0x + W- a0x (eq. mip_struct_linear)."""
+    r = b_lo + (Wp @ step.a0x + Wn @ step.b0x)
+    rl[s_lo] = r
+    rh[s_lo] = r
+    r = b_hi + (Wp @ step.b0x + Wn @ step.a0x)
+    rl[s_hi] = r
+    rh[s_hi] = r
+
+
 class CompactTemplate:
     """The structure of one compact layout and the positions of its step-dependent numbers."""
 
@@ -512,12 +523,7 @@ class CompactTemplate:
             ch[lay["bh"]] = Hl
             if lay["aff"] is not None:
                 Wp, Wn, b, s_lo, s_hi = lay["aff"]
-                r = b + (Wp @ step.a0x + Wn @ step.b0x)
-                rl[s_lo] = r
-                rh[s_lo] = r
-                r = b + (Wp @ step.b0x + Wn @ step.a0x)
-                rl[s_hi] = r
-                rh[s_hi] = r
+                _fill_affine_rhs(rl, rh, Wp, Wn, b, b, s_lo, s_hi, step)
             if lay["un"] is not None:
                 un, s_au, s_bu, s_hA, s_hB = lay["un"]
                 nL, Hu = -L[un], H[un]
@@ -529,13 +535,7 @@ class CompactTemplate:
                     rh[s_hB] = nL
                     dv += [nL, -Hu]
         if self.out is not None:
-            Wp, Wn, b_lo, b_hi, s_lo, s_hi = self.out
-            r = b_lo + (Wp @ step.a0x + Wn @ step.b0x)
-            rl[s_lo] = r
-            rh[s_lo] = r
-            r = b_hi + (Wp @ step.b0x + Wn @ step.a0x)
-            rl[s_hi] = r
-            rh[s_hi] = r
+            _fill_affine_rhs(rl, rh, *self.out, step)
         big_lo, big_hi = step.big_lo, step.big_hi
         for s in (self.x_lo, self.x_hi):
             cl[s] = big_lo
