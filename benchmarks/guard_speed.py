@@ -45,7 +45,7 @@ def robot_case(rng, n_steps):
     maze = ROOT / "maps" / "robot_maze.toml"
     if maze.exists():
         try:
-            from rrtguard.scenario import load_scenario
+            from rrtguard.systems import load_scenario
 
             obstacles = load_scenario(maze).state_obstacles()
         except Exception as exc:  # a map being edited: fall back

@@ -18,7 +18,7 @@ import numpy as np
 from rrtguard.model import robot_net
 from rrtguard.planning import PlanningError, plan
 from rrtguard.planning.rrt import SafeSet
-from rrtguard.scenario import load_scenario
+from rrtguard.systems import load_scenario
 
 
 def ompl_rrt(sc, clearance: float, time_limit: float, goal_bias: float = 0.05):

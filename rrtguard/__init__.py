@@ -6,14 +6,17 @@ Uncertain Neural Network Dynamics Models" (L4DC 2024), with the errata listed in
 from .boxes import Box
 from .model import ReluMLP
 
-__all__ = ["Box", "ReluMLP", "SafetyGuard"]
+__all__ = ["Box", "ReluMLP", "SafetyGuard", "load_scenario", "make_platform", "track"]
 __version__ = "0.1.0"
 
 
-def __getattr__(name):
-    # the guard pulls in cvxpy and HiGHS; import it only when asked for
-    if name == "SafetyGuard":
-        from .control.guard import SafetyGuard
+_LAZY = {"SafetyGuard": "control.guard", "load_scenario": "systems", "make_platform": "systems", "track": "tracking"}
 
-        return SafetyGuard
+
+def __getattr__(name):
+    # the guard pulls in cvxpy and HiGHS, the systems their models: import them only when asked for
+    if name in _LAZY:
+        from importlib import import_module
+
+        return getattr(import_module(f".{_LAZY[name]}", __name__), name)
     raise AttributeError(f"module 'rrtguard' has no attribute {name!r}")

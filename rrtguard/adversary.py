@@ -13,7 +13,7 @@ the worst case; this adversary aims for it, greedily, one step at a time:
   pushes line up and the true next state lands on that corner of the certified box.
 
 Every returned vector is ``eps * s`` with s in {-1, 0, +1} element-wise, hence exactly inside its bound.
-Hooks used by ``rrtguard.tracking.track``: ``begin_step(setup, x)``, ``draw(rng, eps)``,
+Hooks used by ``rrtguard.tracking.track``: ``begin_step(x)``, ``draw(rng, eps)``,
 ``actuator(x, u_cmd, sol)``, ``model_error(x, u_applied, sol)``.  Plain numpy (+ shapely for the car).
 """
 from __future__ import annotations
@@ -27,10 +27,10 @@ from .boxes import Box
 __all__ = ["Adversary", "hazard_clearance"]
 
 
-def hazard_clearance(setup, x, border: bool = True) -> float:
+def hazard_clearance(platform, x, border: bool = True) -> float:
     """Distance from the real robot at state x to the nearest hazard, X's border included by default
-    (``TrackingSetup.clearance``)."""
-    return setup.clearance(x, border=border)
+    (``Platform.clearance``)."""
+    return platform.clearance(x, border=border)
 
 
 def _signs(n: int) -> np.ndarray:
@@ -44,20 +44,20 @@ class Adversary:
     ``step_h`` is the finite-difference step used to find the direction of shrinking clearance.
     """
 
-    def __init__(self, setup, step_h: float = 1e-3):
-        self.setup = setup
-        self.n_x = int(setup.system.n_x)
-        self.n_u = int(setup.system.n_u)
+    def __init__(self, platform, step_h: float = 1e-3):
+        self.platform = platform
+        self.n_x = int(platform.scenario.state_box.dim)
+        self.n_u = int(platform.scenario.control_box.dim)
         self.h = float(step_h)
         self.x: np.ndarray | None = None
         self.d = np.ones(self.n_x)          # last push direction; kept where the clearance is flat
         self._target: tuple[int, np.ndarray] | None = None   # (id of the sol, worst corner) cache
 
     # -- per step -------------------------------------------------------------------------
-    def begin_step(self, setup, x) -> None:
+    def begin_step(self, x) -> None:
         """Called with the true state before the sensor measures it."""
         self.x = np.asarray(x, dtype=np.float64).copy()
-        c = lambda z: hazard_clearance(self.setup, z)
+        c = lambda z: hazard_clearance(self.platform, z)
         for j in range(self.n_x):
             e = np.zeros(self.n_x)
             e[j] = self.h
@@ -67,25 +67,13 @@ class Adversary:
         self._target = None
 
     def draw(self, rng: np.random.Generator, eps) -> np.ndarray:
-        """Measurement noise: bias the measurement away from the hazard (the guard sees more room than there is).
-
-        A box sensor (noise on the state, eq. y_bound) gets y = x - eps_y * d.  Beacons (the car's
-        ``BeaconLocalizer``, noise = K ranges then K bearings) get ranges that make the position look shifted
-        by -d (range k shrinks when -d points toward beacon k) and bearings that shift the heading by -d_theta.
-        Any other shape gets a random vertex of its box: there is no direction to aim along.
-        """
+        """Measurement noise: bias the measurement away from the hazard (the guard sees more room than there is),
+        through the sensor's ``biased_noise`` (a box sensor: y = x - eps_y * d; beacons: shorter or longer
+        ranges and turned bearings).  Before the first ``begin_step``, or for noise the sensor cannot aim, it is a
+        random vertex of the box."""
         eps = np.asarray(eps, dtype=np.float64)
-        if self.x is not None and eps.shape == (self.n_x,):
-            return -eps * self.d
-        beacons = getattr(self.setup.sensor, "beacons", None)
-        if self.x is not None and beacons is not None and eps.shape == (2 * len(beacons),):
-            K = len(beacons)
-            away = self.x[:2] - np.asarray(beacons, float)          # beacon k -> robot
-            s_r = -np.sign(away @ self.d[:2])                       # d . (p - b_k) > 0: report a shorter range
-            # bearing_k = atan2(b_k - p) - theta + w_b, so the heading estimate is theta - w_b
-            s_b = np.full(K, self.d[2] if self.n_x > 2 else 0.0)
-            return eps * np.r_[s_r, s_b]
-        return np.where(rng.random(eps.shape) < 0.5, -eps, eps)
+        w = self.platform.sensor.biased_noise(self.x, self.d, eps) if self.x is not None else None
+        return w if w is not None else np.where(rng.random(eps.shape) < 0.5, -eps, eps)
 
     def _worst_corner(self, sol) -> np.ndarray:
         """The vertex of the certified box with the least clearance to a hazard."""
@@ -93,7 +81,7 @@ class Adversary:
             return self._target[1]
         box: Box = sol.box
         corners = box.corners()
-        clear = np.array([hazard_clearance(self.setup, c) for c in corners])
+        clear = np.array([hazard_clearance(self.platform, c) for c in corners])
         # ties (a hazard straight ahead: clearance flat along the other axis) go to the corner on the side
         # the measurement was biased against, so all three pushes line up
         along = ((corners - box.center) * self.d > 0).sum(axis=1)
@@ -111,17 +99,17 @@ class Adversary:
 
     def actuator(self, x, u_cmd, sol) -> np.ndarray:
         """Actuator disturbance w_u in [-eps_u, eps_u] steering the true next state to the worst corner."""
-        setup = self.setup
-        eps_u = np.asarray(setup.eps_u, dtype=np.float64)
-        U = setup.scenario.control_box
+        pf = self.platform
+        eps_u = np.asarray(pf.eps_u, dtype=np.float64)
+        U = pf.scenario.control_box
         cand = _signs(self.n_u) * eps_u
-        nxt = np.array([setup.system.step(x, U.clip_point(np.asarray(u_cmd) + w)) for w in cand])
+        nxt = np.array([pf.step(x, U.clip_point(np.asarray(u_cmd) + w)) for w in cand])
         return cand[self._closest(nxt, sol)]
 
     def model_error(self, x, u_applied, sol) -> np.ndarray:
         """Model error w_x in [-eps_x, eps_x] (systems whose error is additive: the robot)."""
-        setup = self.setup
-        eps_x = np.asarray(setup.eps_x, dtype=np.float64)
-        base = setup.system.step(x, u_applied)
+        pf = self.platform
+        eps_x = np.asarray(pf.eps_x, dtype=np.float64)
+        base = pf.step(x, u_applied)
         cand = _signs(self.n_x) * eps_x
         return cand[self._closest(base + cand, sol)]

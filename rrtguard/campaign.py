@@ -40,7 +40,7 @@ class RunSpec:
     seed: int
     mode: str
     max_steps: int = 3000
-    plan_time: float = 60.0
+    plan_time: float | None = None    # None: the map's / the system's planner time limit
     retries: int = 3
     path: str = ""
 
@@ -54,7 +54,7 @@ class RunSpec:
 
 
 def make_specs(maps: Iterable, seeds: Iterable[int], modes: Iterable[str], max_steps: int = 3000,
-               plan_time: float = 60.0) -> list[RunSpec]:
+               plan_time: float | None = None) -> list[RunSpec]:
     """Every map x seed x mode, in that order, each key once; unknown modes are a ValueError."""
     modes = list(modes)
     for m in modes:
@@ -65,7 +65,8 @@ def make_specs(maps: Iterable, seeds: Iterable[int], modes: Iterable[str], max_s
         key, path = os.path.normpath(str(mp)), os.path.abspath(str(mp))
         for s in seeds:
             for m in modes:
-                spec = RunSpec(key, int(s), m, int(max_steps), float(plan_time), path=path)
+                spec = RunSpec(key, int(s), m, int(max_steps), None if plan_time is None else float(plan_time),
+                               path=path)
                 specs.setdefault(spec.key, spec)
     return list(specs.values())
 
@@ -90,12 +91,11 @@ def _cached(key, build):
     return val, False
 
 
-def _setup_for(map_path: str):
-    from .scenario import load_scenario
-    from .tracking import make_setup
+def _platform_for(map_path: str):
+    from .systems import load_scenario, make_platform
 
     mtime = os.stat(map_path).st_mtime_ns
-    return _cached(("setup", map_path, mtime), lambda: make_setup(load_scenario(map_path)))[0]
+    return _cached(("platform", map_path, mtime), lambda: make_platform(load_scenario(map_path)))[0]
 
 
 def _finite_or_none(v):
@@ -113,16 +113,16 @@ def run_one(spec: RunSpec) -> dict:
            "message": "", "plan_s": 0.0, "plan_cached": False, "path_waypoints": 0, "wall_s": 0.0,
            "worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
-        from .planning.rrt import PlanningError, plan
+        from .planning.rrt import PlanningError
         from .tracking import track
 
-        setup = _setup_for(spec.file)
+        platform = _platform_for(spec.file)
         mtime = os.stat(spec.file).st_mtime_ns
 
         def build():
             t0 = time.perf_counter()
             try:
-                return plan(setup.scenario, setup.model, seed=spec.seed, time_limit=spec.plan_time), \
+                return platform.plan(seed=spec.seed, time_limit=spec.plan_time), \
                     time.perf_counter() - t0, None
             except PlanningError as exc:
                 return None, time.perf_counter() - t0, str(exc)
@@ -137,17 +137,17 @@ def run_one(spec: RunSpec) -> dict:
         if spec.mode == "adversarial":
             from .adversary import Adversary
 
-            adversary = Adversary(setup)
-        tr = track(setup, result.reference, seed=spec.seed, disturbance=spec.mode, max_steps=spec.max_steps,
+            adversary = Adversary(platform)
+        tr = track(platform, result.reference, seed=spec.seed, disturbance=spec.mode, max_steps=spec.max_steps,
                    retries=spec.retries, adversary=adversary)
         st = tr.guard_ms_stats()
         clearance = tr.min_clearance  # the car: its body's distance to the obstacles
-        rec["clearance_of"] = "body" if setup.body is not None else "point"
+        rec["clearance_of"] = platform.clearance_of
         # where the run ended and what it aimed at: enough to find a stuck run's spot again
         last = tr.records[-1] if tr.records else None
-        rec["x_final"] = (last["x_next"] if last else np.asarray(setup.scenario.start, float).tolist())
-        rec["x_ref_final"] = last["x_ref"] if last else None
-        rec.update(status=tr.status, reached=bool(tr.reached_goal), steps=int(tr.steps),
+        rec["x_final"] = (last.x_next if last else np.asarray(platform.scenario.start, float).tolist())
+        rec["x_ref_final"] = last.x_ref if last else None
+        rec.update(status=str(tr.status), reached=bool(tr.reached_goal), steps=int(tr.steps),
                    collisions=int(tr.collisions), box_escapes=int(tr.box_escapes),
                    infeasible_steps=int(tr.infeasible_steps), min_clearance=_finite_or_none(clearance),
                    guard_ms={k: round(float(v), 4) for k, v in st.items()} | {"n": len(tr.guard_ms)},
@@ -394,7 +394,7 @@ def _dask(todo: list[RunSpec], scheduler: str | None, client) -> Iterator[dict]:
 
 
 def run_campaign(maps, seeds, modes, out, *, workers: int = 1, scheduler: str | None = None, client=None,
-                 max_steps: int = 3000, plan_time: float = 60.0, progress: bool = True,
+                 max_steps: int = 3000, plan_time: float | None = None, progress: bool = True,
                  on_record: Callable[[dict], None] | None = None) -> dict:
     """Run every map x seed x mode not already in ``out/runs.jsonl``; write campaign.json and campaign.png.
 

@@ -6,7 +6,8 @@
              [--workers K] [--scheduler ADDRESS] [--max-steps N]
 
 Bad input (a malformed map, a wrong network) gives one line ``rrtguard: error: ...`` and exit code 2,
-before anything is written.  A run that does not reach the goal exits with 1.
+before anything is written.  A run that does not reach the goal exits with 1; a run whose guard failed
+(status ``error``: a bug, never an honest dead end) exits with 3.
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_ERROR = 0, 1, 2, 3
 
 
 class InputError(Exception):
@@ -54,30 +55,26 @@ def _stats(values, keys) -> dict | None:
 
 def _load_inputs(args):
     """Everything the user gave us, validated, before any output is written."""
-    from .model import ReluMLP
-    from .scenario import load_scenario
-    from .systems import SYSTEMS
+    from .boxes import as_vector
+    from .systems import load_scenario, make_platform
 
+    _check_plan_time(args)
     try:
         scenario = load_scenario(args.map)
     except ValueError as exc:
         raise InputError(str(exc)) from None
+    n_x, n_u = scenario.state_box.dim, scenario.control_box.dim
     model, eps_x = None, None
-    if args.model is not None:
-        try:
+    try:
+        if args.model is not None:
             model, extras = _load_model_file(args.model)
-            system = SYSTEMS[scenario.system]
-            model.check_io(system.n_x, system.n_u, where=f"{args.model}")
-        except ValueError as exc:
-            raise InputError(str(exc)) from None
-        if "eps_x" in extras:
-            try:
-                from .boxes import as_vector
-
-                eps_x = as_vector(extras["eps_x"], f"{args.model}: eps_x", system.n_x, nonneg=True)
-            except ValueError as exc:
-                raise InputError(str(exc)) from None
-    return scenario, model, eps_x
+            model.check_io(n_x, n_u, where=f"{args.model}")
+            if "eps_x" in extras:
+                eps_x = as_vector(extras["eps_x"], f"{args.model}: eps_x", n_x, nonneg=True)
+        overrides = {"time_limit": args.plan_time}
+        return make_platform(scenario, model, eps_x, planner=overrides)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
 
 
 def _load_model_file(path) -> tuple:
@@ -115,75 +112,84 @@ def _load_model_file(path) -> tuple:
     return ReluMLP.from_torch(obj, name=str(path)), {}
 
 
-def cmd_plan_and_track(args) -> int:
+def _summary(platform, **fields) -> dict:
+    sc = platform.scenario
+    base = {"system": sc.system, "map": str(sc.path), "reached_goal": False, "status": "no_plan", "message": "",
+            "steps": 0, "collisions": 0, "box_escapes": 0, "infeasible_steps": 0, "guard_ms": None, "plan_s": 0.0,
+            "tree_nodes": 0, "path_waypoints": 0}
+    return {**base, **fields}
+
+
+def _track_bar(args, n_waypoints: int):
+    """A tqdm bar over the waypoints and the loop's ``progress`` callback that feeds it."""
     from tqdm import tqdm
 
-    scenario, model, eps_x = _load_inputs(args)
-    from .planning.rrt import PlanningError, plan
-    from .plotting import plot_plan, plot_track
-    from .tracking import make_setup, track
-
-    try:
-        setup = make_setup(scenario, model=model, eps_x=eps_x)
-    except ValueError as exc:
-        raise InputError(str(exc)) from None
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    print(f"rrtguard: {scenario.name}: {scenario.system}, {len(scenario.obstacles)} obstacles, "
-          f"net {setup.model}, eps_x {np.round(setup.eps_x, 4).tolist()}")
-    setup.model.save(out / "model.npz", eps_x=setup.eps_x)
-
-    t0 = time.perf_counter()
-    try:
-        result = plan(scenario, setup.model, seed=args.seed, time_limit=args.plan_time)
-    except PlanningError as exc:
-        summary = {"system": scenario.system, "map": str(scenario.path), "reached_goal": False, "status": "no_plan",
-                   "message": str(exc), "steps": 0, "collisions": 0, "box_escapes": 0, "infeasible_steps": 0,
-                   "guard_ms": None, "plan_s": time.perf_counter() - t0, "tree_nodes": 0, "path_waypoints": 0}
-        _json(out / "summary.json", summary)
-        print(f"rrtguard: planning failed: {exc}", file=sys.stderr)
-        return EXIT_FAILED
-    plan_s = time.perf_counter() - t0
-    _json(out / "plan.json", result.to_json())
-    plot_plan(scenario, result, out / "plan.png")
-    print(f"rrtguard: planned in {plan_s:.2f} s: {result.n_nodes} tree nodes, "
-          f"{len(result.reference)} waypoints, l1 length {result.path_length_l1:.2f}")
-
-    guard = setup.make_guard()
-    bar = tqdm(total=len(result.reference), desc="tracking", unit="wp", leave=False, disable=args.quiet)
+    bar = tqdm(total=n_waypoints, desc="tracking", unit="wp", leave=False, disable=args.quiet)
     popped = [0]
 
     def progress(k, left):
-        done = len(result.reference) - left
+        done = n_waypoints - left
         if done > popped[0]:
             bar.update(done - popped[0])
             popped[0] = done
         bar.set_postfix(step=k)
 
+    return bar, progress
+
+
+def cmd_plan_and_track(args) -> int:
+    platform = _load_inputs(args)
+    from .planning.rrt import PlanningError
+    from .plotting import plot_plan, plot_track
+    from .tracking import RunStatus, track
+
+    sc = platform.scenario
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"rrtguard: {sc.name}: {sc.system}, {len(sc.obstacles)} obstacles, "
+          f"net {platform.model}, eps_x {np.round(platform.eps_x, 4).tolist()}")
+    platform.model.save(out / "model.npz", eps_x=platform.eps_x)
+
+    t0 = time.perf_counter()
+    try:
+        result = platform.plan(seed=args.seed)
+    except PlanningError as exc:
+        _json(out / "summary.json", _summary(platform, message=str(exc), plan_s=time.perf_counter() - t0))
+        print(f"rrtguard: planning failed: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    plan_s = time.perf_counter() - t0
+    _json(out / "plan.json", result.to_json())
+    plot_plan(platform, result, out / "plan.png")
+    print(f"rrtguard: planned in {plan_s:.2f} s: {result.n_nodes} tree nodes, "
+          f"{len(result.reference)} waypoints, l1 length {result.path_length_l1:.2f}")
+
     adversary = None
     if args.disturbance == "adversarial":
         from .adversary import Adversary
 
-        adversary = Adversary(setup)
-    tr = track(setup, result.reference, seed=args.seed, disturbance=args.disturbance, max_steps=args.max_steps,
-               guard=guard, progress=progress, adversary=adversary)
+        adversary = Adversary(platform)
+    bar, progress = _track_bar(args, len(result.reference))
+    tr = track(platform, result.reference, seed=args.seed, disturbance=args.disturbance, max_steps=args.max_steps,
+               progress=progress, adversary=adversary)
     bar.close()
-    summary = {"system": scenario.system, "map": str(scenario.path), "reached_goal": tr.reached_goal,
-               "status": tr.status, "message": tr.message, "steps": tr.steps, "collisions": tr.collisions,
-               "box_escapes": tr.box_escapes, "infeasible_steps": tr.infeasible_steps,
-               "guard_ms": {k: v for k, v in tr.guard_ms_stats().items() if k in ("median", "p90", "max")},
-               "plan_s": plan_s, "tree_nodes": result.n_nodes, "path_waypoints": len(result.reference),
-               "min_clearance": tr.min_clearance, "seed": args.seed, "disturbance": args.disturbance,
-               "encoding": setup.encoding,
-               "guard_binaries": _stats([r["n_binaries"] for r in tr.records], ("median", "max"))}
-    if setup.body is not None:
-        summary["body_outline"] = setup.body.outline().tolist()
-    _json(out / "trace.json", tr.records)
+    summary = _summary(platform, reached_goal=tr.reached_goal, status=str(tr.status), message=tr.message,
+                       steps=tr.steps, collisions=tr.collisions, box_escapes=tr.box_escapes,
+                       infeasible_steps=tr.infeasible_steps,
+                       guard_ms={k: v for k, v in tr.guard_ms_stats().items() if k in ("median", "p90", "max")},
+                       plan_s=plan_s, tree_nodes=result.n_nodes, path_waypoints=len(result.reference),
+                       min_clearance=tr.min_clearance, seed=args.seed, disturbance=args.disturbance,
+                       encoding=platform.encoding,
+                       guard_binaries=_stats([r.n_binaries for r in tr.records], ("median", "max")))
+    if platform.body is not None:
+        summary["body_outline"] = platform.body.outline().tolist()
+    _json(out / "trace.json", tr.trace_json())
     _json(out / "summary.json", summary)
-    plot_track(setup, result, tr, out / "track.png")
+    plot_track(platform, result, tr, out / "track.png")
     g = summary["guard_ms"]
     print(f"rrtguard: {tr.status}: {tr.message}; collisions {tr.collisions}, box escapes {tr.box_escapes}, "
           f"guard {g['median']:.2f} ms median / {g['p90']:.2f} ms p90; wrote {out}/")
+    if tr.status == RunStatus.ERROR:
+        return EXIT_ERROR
     return EXIT_OK if tr.reached_goal else EXIT_FAILED
 
 
@@ -200,20 +206,24 @@ def _modes(text: str) -> list[str]:
     return modes
 
 
+def _check_plan_time(args) -> None:
+    if args.plan_time is not None and not (args.plan_time > 0 and np.isfinite(args.plan_time)):
+        raise InputError(f"--plan-time must be a finite number > 0, got {args.plan_time}")
+
+
 def cmd_campaign(args) -> int:
     from .campaign import RunLog, run_campaign
-    from .scenario import load_scenario
+    from .systems import load_scenario, make_platform
 
     modes = _modes(args.disturbance)
     if args.seeds < 1:
         raise InputError(f"--seeds must be >= 1, got {args.seeds}")
     if args.workers < 1:
         raise InputError(f"--workers must be >= 1, got {args.workers}")
-    if not args.plan_time > 0 or not np.isfinite(args.plan_time):
-        raise InputError(f"--plan-time must be a finite number > 0, got {args.plan_time}")
+    _check_plan_time(args)
     for m in args.maps:  # every map is checked before anything runs or is written
         try:
-            load_scenario(m)
+            make_platform(load_scenario(m), planner={"time_limit": args.plan_time})
         except ValueError as exc:
             raise InputError(str(exc)) from None
     out = Path(args.out)
@@ -252,11 +262,15 @@ def cmd_campaign(args) -> int:
     import re
     from collections import Counter
 
-    causes = Counter(re.sub(r"^step \d+: ", "", r["message"]) for r in s["not_reached"])
+    causes = Counter(re.sub(r"^step \d+: ", "", r["message"]) for r in s["not_reached"] if r["status"] != "error")
     for cause, n in causes.most_common(3):
         print(f"rrtguard:   {n} run(s) not reaching the goal: {cause}")
-    unsafe = s["collisions"] + s["box_escapes"] + s["errors"]
-    return EXIT_OK if unsafe == 0 else EXIT_FAILED
+    for r in s["not_reached"]:
+        if r["status"] == "error":
+            print(f"rrtguard:   error in run {r['map']} seed {r['seed']} {r['mode']}: {r['message']}", file=sys.stderr)
+    if s["errors"]:
+        return EXIT_ERROR
+    return EXIT_OK if s["collisions"] + s["box_escapes"] == 0 else EXIT_FAILED
 
 
 def cmd_train(args) -> int:
@@ -297,7 +311,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "l1-shortest path in the tree), then track it in closed loop: each step the MILP guard picks "
                         "the control whose certified next-state box is safe and closest to the waypoint. Writes "
                         "summary.json, trace.json, plan.json, model.npz, plan.png and track.png to DIR. Exit code 0 "
-                        "when the goal is reached, 1 when the run is stuck, hits the step limit or cannot plan, 2 on bad input.")
+                        "when the goal is reached, 1 when the run is stuck, hits the step limit or cannot plan, 2 on bad "
+                        "input, 3 when the guard failed (status error: a bug, reported as such).")
     pt.add_argument("map", help="TOML map file (see maps/robot_maze.toml)")
     pt.add_argument("--out", default="runs/latest", metavar="DIR", help="output folder (default: runs/latest)")
     pt.add_argument("--seed", type=int, default=0, help="seed of the planner and the disturbances (default 0)")
@@ -310,7 +325,8 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("--model", metavar="FILE", help=".npz network (arrays W0, b0, W1, b1, ..., optional eps_x) "
                     "or a .pt file holding a torch.save'd torch.nn.Sequential of Linear and ReLU layers, "
                     "replacing the system's default one; its input/output sizes are checked against the map")
-    pt.add_argument("--plan-time", type=float, default=60.0, metavar="S", help="planner time limit in seconds (default 60)")
+    pt.add_argument("--plan-time", type=float, metavar="S",
+                    help="planner time limit in seconds (default: the map's [planner] time_limit, else the system's)")
     pt.set_defaults(func=cmd_plan_and_track)
 
     tr = sub.add_parser("train", help="train the car's 8-4 ReLU network and bound its error eps_x",
@@ -328,7 +344,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(plan with that seed, then track), locally in a process pool or on a Dask cluster. "
                         "Each finished run is appended to DIR/runs.jsonl at once; rerunning the same command "
                         "skips finished runs. Writes DIR/campaign.json (aggregates) and DIR/campaign.png. Exit "
-                        "code 0 when no run collided, left its certified box or crashed; 1 otherwise; 2 on bad input.")
+                        "code 0 when no run collided or left its certified box; 1 otherwise; 3 when a run's guard failed (status "
+                        "error, named on stderr); 2 on bad input.")
     ca.add_argument("maps", nargs="+", metavar="MAP", help="TOML map files")
     ca.add_argument("--seeds", type=int, default=3, metavar="N", help="seeds 0..N-1 per map and mode (default 3)")
     ca.add_argument("--disturbance", default="uniform,corners,adversarial", metavar="MODES",
@@ -339,7 +356,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "ADDRESS (e.g. tcp://host:8786) instead of locally; needs the 'cluster' extra")
     ca.add_argument("--out", default="runs/campaign", metavar="DIR", help="output folder (default runs/campaign)")
     ca.add_argument("--max-steps", type=int, default=3000, metavar="N", help="step limit per run (default 3000)")
-    ca.add_argument("--plan-time", type=float, default=60.0, metavar="S", help="planner time limit per run (default 60)")
+    ca.add_argument("--plan-time", type=float, metavar="S",
+                    help="planner time limit per run (default: the map's [planner] time_limit, else the system's)")
     ca.set_defaults(func=cmd_campaign)
     return p
 

@@ -34,6 +34,12 @@ class BoxSensor:
         w = draw(rng, self.eps_y)
         return Measurement(y=np.asarray(x_true, float) + w, eps_y=self.eps_y.copy(), info={})
 
+    def biased_noise(self, x_true, direction, eps) -> np.ndarray:
+        """The noise (inside its bound ``eps``) that makes the state look shifted by -``direction`` (signs):
+        y = x - eps_y * d (the adversary's measurement, ``rrtguard.adversary``); None for noise of another shape."""
+        eps, d = np.asarray(eps, dtype=np.float64), np.asarray(direction, dtype=np.float64)
+        return -eps * d if eps.shape == d.shape else None
+
 
 # -- the car: set-theoretic localization from range-bearing beacons (section 5, after li2023set) -----------
 
@@ -141,6 +147,20 @@ class BeaconLocalizer:
         ranges = np.hypot(d[:, 0], d[:, 1]) + w_r
         bearings = _wrap(np.arctan2(d[:, 1], d[:, 0]) - x[2] + w_b)
         return self.localize(ranges, bearings, prior)
+
+    def biased_noise(self, x_true, direction, eps) -> np.ndarray:
+        """Ranges and bearings (noise inside ``eps``: K ranges then K bearings) that make the position look
+        shifted by -d and the heading by -d_theta (``direction`` = d, signs per state): range k shrinks when -d
+        points toward beacon k; bearing_k = atan2(b_k - p) - theta + w_b, so the heading estimate is theta - w_b.
+        None for noise of another shape."""
+        eps = np.asarray(eps, dtype=np.float64)
+        d = np.asarray(direction, dtype=np.float64)
+        if eps.shape != (2 * len(self.beacons),):
+            return None
+        away = np.asarray(x_true, dtype=np.float64)[:2] - self.beacons          # beacon k -> robot
+        s_r = -np.sign(away @ d[:2])                                              # d . (p - b_k) > 0: shorter range
+        s_b = np.full(len(self.beacons), d[2] if d.size > 2 else 0.0)
+        return eps * np.r_[s_r, s_b]
 
     def localize(self, ranges, bearings, prior: Box | None = None) -> Measurement:
         """P_xy, P_theta and the box measurement from given ranges and bearings (one per beacon)."""

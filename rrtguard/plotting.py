@@ -24,17 +24,17 @@ def _plt():
     return plt
 
 
-def new_axes(scenario, size: float = 7.0, title: str | None = None):
-    """A figure and axes framing X's plane with equal aspect and labelled axes."""
+def new_axes(platform, size: float = 7.0, title: str | None = None):
+    """A figure and axes framing X's plane with equal aspect, labelled as the platform names its plane."""
     plt = _plt()
-    pb = scenario.plane_box
+    pb = platform.scenario.plane_box
     w, h = pb.width
     fig, ax = plt.subplots(figsize=(size, size * min(max(h / w, 0.4), 2.5)))
     ax.set_xlim(pb.lower[0], pb.upper[0])
     ax.set_ylim(pb.lower[1], pb.upper[1])
     ax.set_aspect("equal")
-    ax.set_xlabel("x" if scenario.system == "robot" else "$p_x$ [m]")
-    ax.set_ylabel("y" if scenario.system == "robot" else "$p_y$ [m]")
+    ax.set_xlabel(platform.plane_labels[0])
+    ax.set_ylabel(platform.plane_labels[1])
     ax.add_patch(_rect(pb.lower, pb.upper, facecolor="none", edgecolor="black", linewidth=1.2))
     if title:
         ax.set_title(title)
@@ -80,16 +80,16 @@ def draw_path(ax, plan, color: str = "black") -> None:
     ax.plot(p[1:, 0], p[1:, 1], "o", ms=2.5, color="#d62828", zorder=4, label="waypoints $x^r$")
 
 
-def draw_bodies(ax, states, every: int = 20, color: str = "#264653") -> None:
-    """The car's body outline (``rrtguard.body.CarBody``) at every ``every``-th state."""
+def draw_bodies(ax, platform, states, every: int = 20, color: str = "#264653") -> None:
+    """The robot's outline (``Platform.outline``; nothing for a point robot) at every ``every``-th state."""
     from matplotlib.patches import Polygon
 
-    from .body import CarBody
-
-    body = CarBody()
     for k, x in enumerate(np.asarray(states)[::every]):
-        ax.add_patch(Polygon(body.world_outline(x), closed=True, fill=False, edgecolor=color, lw=0.7, zorder=5,
-                             label="car body" if k == 0 else None))
+        outline = platform.outline(x)
+        if outline is None:
+            return
+        ax.add_patch(Polygon(outline, closed=True, fill=False, edgecolor=color, lw=0.7, zorder=5,
+                             label="body" if k == 0 else None))
 
 
 def save(fig, path) -> Path:
@@ -100,32 +100,34 @@ def save(fig, path) -> Path:
     return path
 
 
-def plot_plan(scenario, plan, path_png) -> Path:
-    """Obstacles, tree, reference path, start and goal, titled with the tree size and planning time."""
+def plot_plan(platform, plan, path_png) -> Path:
+    """Obstacles, tree, reference path, start and goal (and bodies along the path), titled with the tree size
+    and planning time."""
+    scenario = platform.scenario
     title = (f"{scenario.name}: RG-RRT {plan.n_nodes} nodes in {plan.plan_s:.2f} s, "
              f"{len(plan.reference)} waypoints, l1 length {plan.path_length_l1:.1f}")
-    fig, ax = new_axes(scenario, title=title)
+    fig, ax = new_axes(platform, title=title)
     draw_obstacles(ax, scenario)
     draw_tree(ax, plan)
     draw_path(ax, plan)
-    if scenario.system == "car" and len(plan.path) > 1:
-        draw_bodies(ax, plan.nodes[plan.path], every=max(1, len(plan.path) // 25))
+    if len(plan.path) > 1:
+        draw_bodies(ax, platform, plan.nodes[plan.path], every=max(1, len(plan.path) // 25))
     draw_task(ax, scenario)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, framealpha=0.9)
     return save(fig, path_png)
 
 
-def plot_track(setup, plan, trace, path_png) -> Path:
+def plot_track(platform, plan, trace, path_png) -> Path:
     """The closed loop (the paper's figures 2 middle and 3): obstacles, reference waypoints, every certified
     box [x_lo, x_hi] (green), the true states (blue) and, for the car, body outlines and localization polygons."""
     from matplotlib.collections import PolyCollection
 
-    sc = setup.scenario
-    recs = trace.records
+    sc = platform.scenario
+    recs = trace.trace_json()
     g = trace.guard_ms_stats()
     title = (f"{sc.name}: {trace.status} in {trace.steps} steps, {trace.collisions} collisions, "
              f"{trace.box_escapes} box escapes\nguard {g['median']:.1f} ms median, {g['p90']:.1f} ms p90")
-    fig, ax = new_axes(sc, title=title)
+    fig, ax = new_axes(platform, title=title)
     draw_obstacles(ax, sc)
     ref = np.asarray(plan.reference)
     if len(ref):
@@ -141,24 +143,23 @@ def plot_track(setup, plan, trace, path_png) -> Path:
         xs = np.array([recs[0]["x"][:2]] + [r["x_next"][:2] for r in recs])
         ax.plot(xs[:, 0], xs[:, 1], "-", color="#1d4ed8", lw=0.7, zorder=6)
         ax.plot(xs[1:, 0], xs[1:, 1], "*", color="#1d4ed8", ms=2.5, zorder=6, label="true states $x_{k+1}$")
-        if setup.body is not None:
-            every = max(1, len(recs) // 30)
-            draw_bodies(ax, [r["x_next"] for r in recs], every=every)
-            polys = [np.asarray(r["polygon"]) for r in recs[::every] if "polygon" in r]
-            if polys:
-                ax.add_collection(PolyCollection(polys, facecolors=(0.95, 0.55, 0.0, 0.3),
-                                                 edgecolors=(0.8, 0.4, 0.0, 0.9), linewidths=0.5, zorder=8,
-                                                 label="localization $P_{xy}$"))
+        every = max(1, len(recs) // 30)
+        draw_bodies(ax, platform, [r["x_next"] for r in recs], every=every)
+        polys = [np.asarray(r["polygon"]) for r in recs[::every] if "polygon" in r]
+        if polys:
+            ax.add_collection(PolyCollection(polys, facecolors=(0.95, 0.55, 0.0, 0.3),
+                                             edgecolors=(0.8, 0.4, 0.0, 0.9), linewidths=0.5, zorder=8,
+                                             label="localization $P_{xy}$"))
     draw_task(ax, sc)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, framealpha=0.9)
-    if setup.body is not None and recs:
-        _car_zoom(ax, setup, recs)
+    if platform.body is not None and recs:
+        _zoom(ax, platform, recs)
     return save(fig, path_png)
 
 
-def _car_zoom(ax, setup, recs, span: float = 1.6, steps: int = 6) -> None:
-    """A zoomed inset beside the map: a few consecutive steps of the car with every certified box, the
-    localization polygon and the body, where the full map is too coarse to show them."""
+def _zoom(ax, platform, recs, span: float = 1.6, steps: int = 6) -> None:
+    """A zoomed inset beside the map: a few consecutive steps of a robot with a body, with every certified box,
+    the localization polygon and the body, where the full map is too coarse to show them."""
     from matplotlib.collections import PolyCollection
     from matplotlib.patches import Polygon as MplPolygon
 
@@ -171,7 +172,7 @@ def _car_zoom(ax, setup, recs, span: float = 1.6, steps: int = 6) -> None:
     iax.set_aspect("equal")
     iax.tick_params(labelsize=6)
     iax.set_title(f"steps {part[0]['k']}-{part[-1]['k']}", fontsize=7)
-    draw_obstacles(iax, setup.scenario, label=None)
+    draw_obstacles(iax, platform.scenario, label=None)
     quads = [[(a[0], a[1]), (b[0], a[1]), (b[0], b[1]), (a[0], b[1])]
              for a, b in ((r["box_lower"], r["box_upper"]) for r in part)]
     iax.add_collection(PolyCollection(quads, facecolors=(0.2, 0.7, 0.3, 0.25), edgecolors=(0.1, 0.5, 0.2, 1.0),
@@ -181,8 +182,7 @@ def _car_zoom(ax, setup, recs, span: float = 1.6, steps: int = 6) -> None:
         iax.add_collection(PolyCollection(polys, facecolors=(0.95, 0.55, 0.0, 0.35),
                                           edgecolors=(0.8, 0.4, 0.0, 1.0), linewidths=0.5))
     for r in part[::2]:
-        iax.add_patch(MplPolygon(np.asarray(setup.body.polygon(r["x_next"]).exterior.coords), closed=True,
-                                 fill=False, edgecolor="#264653", lw=0.7))
+        iax.add_patch(MplPolygon(platform.outline(r["x_next"]), closed=True, fill=False, edgecolor="#264653", lw=0.7))
     xs = np.array([r["x_next"][:2] for r in part])
     iax.plot(xs[:, 0], xs[:, 1], "*", color="#1d4ed8", ms=3)
     ref = np.array([r["x_ref"][:2] for r in part])

@@ -16,8 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from .boxes import Box
+from .planning.settings import MAP_KEYS as PLANNER_KEYS
+from .planning.settings import check_value
 
-__all__ = ["Scenario", "ScenarioError", "load_scenario", "SYSTEM_DIMS", "PLANNER_KEYS"]
+__all__ = ["Scenario", "ScenarioError", "SystemSpec", "load_scenario", "scenario_from_dict"]
 
 
 class ScenarioError(ValueError):
@@ -27,11 +29,11 @@ class ScenarioError(ValueError):
 @dataclass(frozen=True)
 class Scenario:
     path: Path | None            # the map file it came from (None when built in code)
-    system: str                  # "robot" or "car"
+    system: str                  # a name of the system registry (rrtguard.systems)
     state_box: Box               # X; robot (x, y), car (px, py, theta)
     control_box: Box             # U; robot (dx, dy), car (v, steer)
-    eps_x: np.ndarray | None     # model error bound; None for the car = take it from the model file
-    eps_y: np.ndarray | None     # measurement bound; None for the car = localization gives it each step
+    eps_x: np.ndarray | None     # model error bound; None = the system takes it from its model file
+    eps_y: np.ndarray | None     # measurement bound; None = the system's sensor gives it each step
     eps_u: np.ndarray            # actuator disturbance bound
     start: np.ndarray            # full start state (car: px, py, theta)
     goal: np.ndarray             # goal position (x, y) in the plane
@@ -55,22 +57,16 @@ class Scenario:
         return [Box(np.r_[o.lower, extra_lo], np.r_[o.upper, extra_hi]) for o in self.obstacles]
 
 
-#: (n_x, n_u) of each system
-SYSTEM_DIMS = {"robot": (2, 2), "car": (3, 2)}
+@dataclass(frozen=True)
+class SystemSpec:
+    """What a map of one system must hold (given by the system registry, ``rrtguard.systems``, which is the
+    only place that knows system names): the state and control dimensions and which bounds it cannot
+    supply itself (``False``: the system's model file gives eps_x, its sensor gives eps_y)."""
 
-#: optional [planner] keys: name -> (kind, description); kind "pos" = number > 0, "nonneg" = number >= 0,
-#: "prob" = number in [0, 1], "count" = integer >= 1, "bool" = true / false
-PLANNER_KEYS = {
-    "clearance": ("nonneg", "distance every tree node keeps from obstacles and the border of X"),
-    "goal_tolerance": ("pos", "l1 distance at which a reachable point counts as the goal"),
-    "time_limit": ("pos", "planning time limit in seconds"),
-    "max_nodes": ("count", "tree size limit"),
-    "goal_bias": ("prob", "probability that a sample is the goal itself"),
-    "extend": ("count", "steps a sample may extend the tree toward it"),
-    "heading_weight": ("nonneg", "weight of the heading in the planner's l1 metric (the car; m per rad)"),
-    "body": ("bool", "the car: every tree node's whole body keeps the clearance from the obstacles"),
-    "body_bins": ("count", "the car: heading bins of the body-grown obstacles used by the planner"),
-}
+    n_x: int
+    n_u: int
+    needs_eps_x: bool = True
+    needs_eps_y: bool = True
 
 _TABLES = {  # top-level name -> (kind, allowed keys); kind "table", "array" (of tables) or "value"
     "system": ("value", None),
@@ -121,30 +117,13 @@ def _vector(ctx: _Ctx, where: str, value, n: int) -> np.ndarray:
     return out
 
 
-def _number(ctx: _Ctx, where: str, value, kind: str) -> float | int | bool:
-    if kind == "bool":
-        if not isinstance(value, bool):
-            raise ctx.err(where, f"expected true or false, got {_fmt(value)}")
-        return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ctx.err(where, f"expected a number, got {_fmt(value)}")
-    if kind == "count":
-        if not isinstance(value, int) or value < 1:
-            raise ctx.err(where, f"must be an integer >= 1, got {_fmt(value)}")
-        return int(value)
-    try:
-        f = float(value)
-    except OverflowError:
-        raise ctx.err(where, f"too large, got {_fmt(value)}") from None
-    if not math.isfinite(f):
-        raise ctx.err(where, f"must be finite, got {_fmt(value)}")
-    if kind == "pos" and not f > 0:
-        raise ctx.err(where, f"must be > 0, got {_fmt(value)}")
-    if kind == "nonneg" and not f >= 0:
-        raise ctx.err(where, f"must be >= 0, got {_fmt(value)}")
-    if kind == "prob" and not 0 <= f <= 1:
-        raise ctx.err(where, f"must be in [0, 1], got {_fmt(value)}")
-    return f
+def _setting(ctx: _Ctx, where: str, name: str, value):
+    """One [planner] value, checked against ``PlannerSettings`` (its kinds live there, once)."""
+    msg = check_value(name, value)
+    if msg:
+        raise ctx.err(where, msg)
+    kind = PLANNER_KEYS[name][0]
+    return value if kind in ("bool", "count") or kind.startswith("choice:") else float(value)
 
 
 def _box(ctx: _Ctx, table: str, lo_key: str, hi_key: str, lo, hi, strict: bool = False) -> Box:
@@ -197,8 +176,11 @@ def _get(ctx: _Ctx, table: dict, tname: str, key: str, n: int, required: bool = 
     return _vector(ctx, f"[{tname}] {key}", table[key], n)
 
 
-def load_scenario(path) -> Scenario:
+def load_scenario(path, systems: dict[str, SystemSpec]) -> Scenario:
     """Read and validate a TOML map file (schema in ``maps/robot_maze.toml``); raise ``ScenarioError`` on bad input.
+
+    ``systems``: the system names a map may name, with what each needs (``rrtguard.systems.load_scenario``
+    passes the registry's).
 
     Obstacles reaching past X are clipped to it (walls at the border are normal); an obstacle entirely
     outside X, a start or goal outside X or inside a (closed) obstacle, and every malformed field are errors.
@@ -217,10 +199,10 @@ def load_scenario(path) -> Scenario:
         raise ctx.err("", f"not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ctx.err("", f"not valid TOML ({exc})") from None
-    return scenario_from_dict(doc, path)
+    return scenario_from_dict(doc, systems, path)
 
 
-def scenario_from_dict(doc: dict, path=None) -> Scenario:
+def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None) -> Scenario:
     """Validate an already-parsed map (the dict ``tomllib`` gives); ``path`` only names the source in errors."""
     ctx = _Ctx(Path(path) if path is not None else Path("<map>"))
     for k, v in doc.items():
@@ -229,14 +211,15 @@ def scenario_from_dict(doc: dict, path=None) -> Scenario:
                           f"(allowed: {', '.join(sorted(_TABLES))})")
     # -- system
     if "system" not in doc:
-        raise ctx.err("system", "missing key (system = \"robot\" or \"car\")")
+        raise ctx.err("system", f"missing key (system = one of {', '.join(map(repr, systems))})")
     system = doc["system"]
-    if not isinstance(system, str) or system not in SYSTEM_DIMS:
-        raise ctx.err("system", f"unknown system {_fmt(system)} (choose from {', '.join(map(repr, SYSTEM_DIMS))})")
+    if not isinstance(system, str) or system not in systems:
+        raise ctx.err("system", f"unknown system {_fmt(system)} (choose from {', '.join(map(repr, systems))})")
     for k in ("name", "description"):
         if k in doc and not isinstance(doc[k], str):
             raise ctx.err(k, f"expected a string, got {_fmt(doc[k])}")
-    n_x, n_u = SYSTEM_DIMS[system]
+    spec = systems[system]
+    n_x, n_u = spec.n_x, spec.n_u
 
     # -- [bounds]
     b = _table(ctx, doc, "bounds", True)
@@ -246,11 +229,10 @@ def scenario_from_dict(doc: dict, path=None) -> Scenario:
               _get(ctx, b, "bounds", "control_upper", n_u))
     plane = xs.project([0, 1])
 
-    # -- [uncertainty]: the robot needs every bound; the car may leave eps_x / eps_y to the model / localization
+    # -- [uncertainty]: a system may leave eps_x / eps_y to its model file / its sensor (SystemSpec)
     t = _table(ctx, doc, "uncertainty", True)
-    need = system == "robot"
     eps = {}
-    for key, n, req in (("eps_x", n_x, need), ("eps_y", n_x, need), ("eps_u", n_u, True)):
+    for key, n, req in (("eps_x", n_x, spec.needs_eps_x), ("eps_y", n_x, spec.needs_eps_y), ("eps_u", n_u, True)):
         v = _get(ctx, t, "uncertainty", key, n, required=req)
         if v is not None and np.any(v < 0):
             raise ctx.err(f"[uncertainty] {key}", f"must be >= 0, got {v.tolist()}")
@@ -291,7 +273,7 @@ def scenario_from_dict(doc: dict, path=None) -> Scenario:
     planner = {}
     t = _table(ctx, doc, "planner", False)
     for k, v in (t or {}).items():
-        planner[k] = _number(ctx, f"[planner] {k}", v, PLANNER_KEYS[k][0])
+        planner[k] = _setting(ctx, f"[planner] {k}", k, v)
 
     return Scenario(path=Path(path) if path is not None else None, system=system, state_box=xs, control_box=us,
                     eps_x=eps["eps_x"], eps_y=eps["eps_y"], eps_u=eps["eps_u"], start=start, goal=goal,

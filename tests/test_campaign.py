@@ -16,7 +16,8 @@ from rrtguard.boxes import Box
 from rrtguard.campaign import MODES, RunLog, RunSpec, aggregate, make_specs, run_campaign, run_one
 from rrtguard.cli import main
 from rrtguard.scenario import Scenario
-from rrtguard.tracking import make_setup, track
+from rrtguard.systems import make_platform
+from rrtguard.tracking import track
 
 SMALL_MAP = """\
 system = "robot"
@@ -80,11 +81,11 @@ eps = st.lists(st.floats(0.0, 0.2), min_size=2, max_size=2)
        u=st.tuples(st.floats(-0.25, 0.25), st.floats(-0.25, 0.25)),
        half=st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 1.0)), seed=st.integers(0, 2**16))
 def test_adversary_never_leaves_the_bounds(ex, ey, eu, x, u, half, seed):
-    setup = make_setup(_scenario(ex, ey, eu))
+    setup = make_platform(_scenario(ex, ey, eu))
     adv = Adversary(setup)
     rng = np.random.default_rng(seed)
     x = np.asarray(x)
-    adv.begin_step(setup, x)
+    adv.begin_step(x)
     w_y = adv.draw(rng, setup.sensor.eps_y)
     sol = SimpleNamespace(box=Box.from_center(x + np.asarray(u), np.asarray(half)), u=np.asarray(u))
     w_u = adv.actuator(x, np.asarray(u), sol)
@@ -99,17 +100,12 @@ def test_adversary_never_leaves_the_bounds(ex, ey, eu, x, u, half, seed):
 
 def _car_setup():
     """The car's real parts (dynamics, body, beacons) on a small map; the adversary never calls the model."""
-    from rrtguard.body import CarBody
-    from rrtguard.localization import BeaconLocalizer
-    from rrtguard.systems import SYSTEMS
-    from rrtguard.tracking import TrackingSetup
 
     sc = Scenario(path=None, system="car", state_box=Box([-50, -50, -np.pi], [50, 50, np.pi]),
                   control_box=Box([2.0, -0.6], [5.0, 0.6]), eps_x=np.array([0.02, 0.02, 0.03]), eps_y=None,
                   eps_u=np.array([0.01, np.deg2rad(0.5)]), start=np.array([-40.0, -40.0, 0.0]),
                   goal=np.array([40.0, 40.0]), obstacles=[Box([-10, -10], [10, 10])])
-    return TrackingSetup(sc, SYSTEMS["car"], None, sc.eps_x, [], BeaconLocalizer.default_for(sc), np.ones(3), [0, 1],
-                         CarBody())
+    return make_platform(sc)
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -120,30 +116,30 @@ def test_car_adversary_never_leaves_the_bounds(x, u, seed):
     adv = Adversary(setup)
     rng = np.random.default_rng(seed)
     x, u = np.asarray(x), np.asarray(u)
-    adv.begin_step(setup, x)
+    adv.begin_step(x)
     K = len(setup.sensor.beacons)
     e = np.r_[np.full(K, setup.sensor.range_noise), np.full(K, setup.sensor.bearing_noise)]
     w = adv.draw(rng, e)
     assert w.shape == e.shape and np.all(np.abs(w) <= e)
-    nxt = setup.system.step(x, u)
+    nxt = setup.step(x, u)
     sol = SimpleNamespace(box=Box.from_center(nxt, [0.3, 0.3, 0.05]), u=u)
     w_u = adv.actuator(x, u, sol)
     assert np.all(np.abs(w_u) <= setup.eps_u)
     # the push is the best of the candidates: no vertex of W_u lands closer to the worst corner
     t = adv._worst_corner(sol)
     scale = sol.box.half_width
-    dist = lambda w_: float((((setup.system.step(x, setup.scenario.control_box.clip_point(u + w_)) - t) / scale) ** 2).sum())
+    dist = lambda w_: float((((setup.step(x, setup.scenario.control_box.clip_point(u + w_)) - t) / scale) ** 2).sum())
     assert all(dist(w_u) <= dist(c) + 1e-12 for c in Box(-setup.eps_u, setup.eps_u).corners())
     # the worst corner really is the box vertex with the least clearance
     assert hazard_clearance(setup, t) == min(hazard_clearance(setup, c) for c in sol.box.corners())
 
 
 def test_measurement_is_biased_away_from_the_nearest_obstacle():
-    setup = make_setup(_scenario([0.05] * 2, [0.05] * 2, [0.05] * 2))
+    setup = make_platform(_scenario([0.05] * 2, [0.05] * 2, [0.05] * 2))
     adv = Adversary(setup)
     rng = np.random.default_rng(0)
     for x, away in (([1.7, 2.5], [-1, 0]), ([3.3, 2.5], [1, 0]), ([2.5, 1.5], [0, -1]), ([2.5, 3.5], [0, 1])):
-        adv.begin_step(setup, np.array(x))
+        adv.begin_step(np.array(x))
         w = adv.draw(rng, np.array([0.05, 0.05]))
         # the component across the gap points away from the obstacle: the guard sees more room
         j = int(np.flatnonzero(away)[0])
@@ -157,10 +153,10 @@ def test_adversary_matches_the_brute_force_worst_case(small_map):
     for each measurement), no combination brings the true next state closer to a hazard than the adversary."""
     import itertools
 
-    from rrtguard.scenario import load_scenario
+    from rrtguard.systems import load_scenario
 
     sc = load_scenario(small_map)
-    setup = make_setup(sc)
+    setup = make_platform(sc)
     guard = setup.make_guard()
     U, e = sc.control_box, 0.05
     rng = np.random.default_rng(0)
@@ -169,7 +165,7 @@ def test_adversary_matches_the_brute_force_worst_case(small_map):
         x = np.asarray(x)
         for ref in ([2.5, 0.5], [2.5, 4.5], [4.0, 4.0], [1.0, 1.0]):
             adv = Adversary(setup)
-            adv.begin_step(setup, x)
+            adv.begin_step(x)
             w_y = adv.draw(rng, setup.sensor.eps_y)
             sol = guard.solve(x + w_y, setup.sensor.eps_y, np.asarray(ref))
             if sol.status != "optimal":
@@ -197,23 +193,23 @@ def _margin_to_boundary(r):
 
 def test_adversary_drives_the_true_state_onto_the_certified_box(small_map):
     from rrtguard.planning.rrt import plan
-    from rrtguard.scenario import load_scenario
+    from rrtguard.systems import load_scenario
 
     sc = load_scenario(small_map)
-    setup = make_setup(sc)
-    ref = plan(sc, setup.model, seed=0).reference
+    setup = make_platform(sc)
+    ref = setup.plan(seed=0).reference
     adv = track(setup, ref, seed=0, disturbance="adversarial", adversary=Adversary(setup), max_steps=200)
     uni = track(setup, ref, seed=0, disturbance="uniform", max_steps=200)
     assert adv.collisions == 0 and adv.box_escapes == 0 and adv.status == "reached", adv.message
-    for r in adv.records:   # still safe: every true next state inside its certified box
+    for r in adv.trace_json():   # still safe: every true next state inside its certified box
         assert Box(r["box_lower"], r["box_upper"]).contains(r["x_next"])
     # where the commanded control leaves room for the full actuator push, the true state lands on the
     # certified box's boundary (almost always: the greedy direction can flip when the nearest hazard
     # changes): the adversary realises the worst case the certificate allows, random draws do not
-    free = [r for r in adv.records if np.all(np.abs(np.asarray(r["u_cmd"])) <= 0.25 - 0.05)]
+    free = [r for r in adv.trace_json() if np.all(np.abs(np.asarray(r["u_cmd"])) <= 0.25 - 0.05)]
     assert len(free) >= 5, "too few unclipped steps to check"
     assert np.mean([_margin_to_boundary(r) < 1e-6 for r in free]) >= 0.75
-    assert np.median([_margin_to_boundary(r) for r in uni.records]) > 0.05
+    assert np.median([_margin_to_boundary(r) for r in uni.trace_json()]) > 0.05
 
 
 # -- the results file ---------------------------------------------------------------------
@@ -397,7 +393,7 @@ def test_beacon_measurements_are_biased_away_from_the_obstacle():
     for x, j, away in (([-13.0, 0.0, np.pi / 2], 0, -1), ([13.0, 0.0, np.pi / 2], 0, 1),
                        ([0.0, 13.0, 0.0], 1, 1), ([0.0, -13.0, 0.0], 1, -1)):
         x = np.asarray(x)
-        adv.begin_step(setup, x)
+        adv.begin_step(x)
         y_adv = setup.sensor.measure(x, rng, adv.draw).y
         y_0 = setup.sensor.measure(x, rng, zero).y
         assert np.sign(y_adv[j] - y_0[j]) == away, (x, y_adv, y_0)

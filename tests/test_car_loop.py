@@ -9,8 +9,9 @@ import pytest
 from shapely.geometry import Polygon, box as sbox
 
 from rrtguard.boxes import Box
-from rrtguard.scenario import load_scenario
-from rrtguard.tracking import make_setup, track
+from rrtguard.systems import load_scenario
+from rrtguard.systems import make_platform
+from rrtguard.tracking import track
 
 CAR_MAZE = "maps/car_maze.toml"
 
@@ -20,8 +21,8 @@ def car_plan(request):
     from rrtguard.planning.rrt import plan
 
     sc = load_scenario(CAR_MAZE)
-    setup = make_setup(sc)
-    return sc, setup, plan(sc, setup.model, seed=request.param), request.param
+    setup = make_platform(sc)
+    return sc, setup, setup.plan(seed=request.param), request.param
 
 
 @pytest.mark.parametrize("mode", ["uniform", "corners"])
@@ -32,7 +33,7 @@ def test_car_maze_closed_loop(car_plan, mode):
     assert tr.collisions == 0 and tr.box_escapes == 0
     walls = [sbox(o.lower[0], o.lower[1], o.upper[0], o.upper[1]) for o in sc.obstacles]
     outline = setup.body.outline()
-    for r in tr.records:
+    for r in tr.trace_json():
         box = Box(r["box_lower"], r["box_upper"])
         x = np.asarray(r["x_next"])
         assert box.contains(x), f"step {r['k']}: {x} outside {box}"

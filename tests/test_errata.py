@@ -3,8 +3,8 @@ import numpy as np
 
 from rrtguard import Box, ReluMLP, SafetyGuard
 from rrtguard.model import robot_net
-from rrtguard.scenario import load_scenario
-from rrtguard.systems import CarSystem
+from rrtguard.systems import load_scenario
+from rrtguard.systems import CarKinematics
 
 X = Box([-1, -1], [10, 10])
 U = Box([-0.25, -0.25], [0.25, 0.25])
@@ -25,7 +25,7 @@ def test_printed_robot_net_is_constant_but_the_corrected_one_is_x_plus_u():
 
 
 def test_car_row_two_uses_py():
-    car = CarSystem()
+    car = CarKinematics()
     rng = np.random.default_rng(1)
     for _ in range(100):
         x = np.array([rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(-np.pi, np.pi)])

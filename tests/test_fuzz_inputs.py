@@ -17,7 +17,8 @@ from hypothesis import strategies as st
 
 from rrtguard.cli import main
 from rrtguard.model import ReluMLP, robot_net
-from rrtguard.scenario import Scenario, load_scenario
+from rrtguard.scenario import Scenario
+from rrtguard.systems import load_scenario
 
 SMALL_MAP = """\
 system = "robot"

@@ -11,11 +11,16 @@ from hypothesis import given, settings, strategies as st
 
 from rrtguard.boxes import Box
 from rrtguard.model import robot_net
-from rrtguard.planning import PlanningError, PlanResult, dijkstra_path, edge_weights_l1, plan, tree_path
+from rrtguard.planning import PlanningError, PlanResult, dijkstra_path, edge_weights_l1, tree_path
 from rrtguard.planning.rrt import ReachTree, SafeSet, control_grid
-from rrtguard.scenario import load_scenario
+from rrtguard.systems import CarPlatform, load_scenario, make_platform
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def plan(sc, model, seed=0, **kw):
+    """Plan through the scenario's platform (its planner defaults and body filter), with ``model``."""
+    return make_platform(sc, model).plan(seed=seed, **kw)
 MAZE = ROOT / "maps" / "robot_maze.toml"
 CAR_MAZE = ROOT / "maps" / "car_maze.toml"
 
@@ -149,7 +154,7 @@ def test_plan_json_round_trip_and_plot(tmp_path):
     np.testing.assert_array_equal(back.reference, r.reference)
     from rrtguard.plotting import plot_plan
 
-    out = plot_plan(sc, r, tmp_path / "plan.png")
+    out = plot_plan(make_platform(sc), r, tmp_path / "plan.png")
     assert out.stat().st_size > 10_000 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -273,9 +278,9 @@ class TrueCar:
     name, n_in, n_out = "true car", 5, 3
 
     def __init__(self):
-        from rrtguard.systems import CarSystem
+        from rrtguard.systems import CarKinematics
 
-        self.car = CarSystem()
+        self.car = CarKinematics()
 
     def check_io(self, n_x, n_u, where=""):
         assert (n_x, n_u) == (3, 2)
@@ -319,7 +324,7 @@ def test_car_planning_with_body_clearance(tmp_path):
     p.write_text(CAR_SMALL)
     sc = load_scenario(p)
     model = TrueCar()
-    r = plan(sc, model, seed=0, time_limit=60)
+    r = CarPlatform(sc, model, eps_x=np.zeros(3)).plan(seed=0, time_limit=60)
     check_car_tree(sc, model, r, clearance=0.5, tol=1.5)
     # the route must go round the wall's open end (y > 10), so the path climbs past it
     assert r.nodes[r.path, 1].max() > 10
@@ -329,7 +334,7 @@ def test_car_planning_with_body_clearance(tmp_path):
 
 def _car_model():
     try:
-        from rrtguard.training import load_shipped_car_model
+        from rrtguard.learning.car_model import load_shipped_car_model
 
         return load_shipped_car_model()
     except Exception as exc:   # not trained / shipped yet
@@ -340,12 +345,12 @@ def _car_model():
 @pytest.mark.parametrize("seed", [0, 1])
 def test_car_maze_plans(seed):
     sc = load_scenario(CAR_MAZE)
-    model = _car_model()
-    r = plan(sc, model, seed=seed)
-    from rrtguard.planning.rrt import DEFAULTS
-
-    clearance = sc.planner.get("clearance", DEFAULTS["car"]["clearance"])
-    tol = sc.planner.get("goal_tolerance", DEFAULTS["car"]["goal_tolerance"])
+    _car_model()
+    platform = make_platform(sc)
+    model = platform.model
+    r = platform.plan(seed=seed)
+    clearance = platform.planner_settings.clearance
+    tol = platform.planner_settings.goal_tolerance
     check_car_tree(sc, model, r, clearance, tol)
 
 
@@ -355,6 +360,9 @@ def test_state_filter_is_enforced_on_every_node(tmp_path):
     p.write_text(SMALL)
     sc = load_scenario(p)
     banned = lambda P: ~((P[:, 0] < 0.8) & (P[:, 1] > 0.8))   # noqa: E731
-    r = plan(sc, robot_net(), seed=0, state_filter=banned)
+    from rrtguard.planning.rrt import plan as rrt_plan
+    from rrtguard.systems import RobotPlatform
+
+    r = rrt_plan(sc, robot_net(), RobotPlatform.planner_defaults.resolve(sc.planner), seed=0, state_filter=banned)
     assert np.all(banned(r.nodes[1:]))
     check_tree(sc, robot_net(), r, clearance=0.2, goal_tol=1e-9)

@@ -10,7 +10,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from rrtguard.boxes import Box
-from rrtguard.scenario import Scenario, ScenarioError, load_scenario
+from rrtguard.scenario import Scenario, ScenarioError
+from rrtguard.systems import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 

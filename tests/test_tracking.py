@@ -3,8 +3,10 @@ import numpy as np
 import pytest
 
 from rrtguard.boxes import Box
-from rrtguard.scenario import Scenario, load_scenario
-from rrtguard.tracking import make_setup, track
+from rrtguard.scenario import Scenario
+from rrtguard.systems import load_scenario
+from rrtguard.systems import make_platform
+from rrtguard.tracking import track
 
 ROBOT_MAZE = "maps/robot_maze.toml"
 
@@ -14,14 +16,14 @@ def robot_plan():
     from rrtguard.planning.rrt import plan
 
     sc = load_scenario(ROBOT_MAZE)
-    setup = make_setup(sc)
-    return sc, setup, plan(sc, setup.model, seed=1)
+    setup = make_platform(sc)
+    return sc, setup, setup.plan(seed=1)
 
 
 def _check_run(setup, tr):
     sc = setup.scenario
-    assert tr.records, "no step was applied"
-    for r in tr.records:
+    assert tr.trace_json(), "no step was applied"
+    for r in tr.trace_json():
         box = Box(r["box_lower"], r["box_upper"])
         x_next = np.asarray(r["x_next"])
         assert box.contains(x_next), f"step {r['k']}: true state {x_next} outside its certified box {box}"
@@ -32,7 +34,7 @@ def _check_run(setup, tr):
         u = np.asarray(r["u_applied"])
         assert sc.control_box.contains(u)
     # consecutive records chain: each step starts where the last one ended
-    for a, b in zip(tr.records, tr.records[1:]):
+    for a, b in zip(tr.trace_json(), tr.trace_json()[1:]):
         assert np.array_equal(a["x_next"], b["x"])
 
 
@@ -44,7 +46,7 @@ def test_robot_maze_closed_loop(robot_plan, mode, seed):
     assert tr.status == "reached", tr.message
     assert tr.reached_goal and tr.collisions == 0 and tr.box_escapes == 0
     _check_run(setup, tr)
-    last = tr.records[-1]
+    last = tr.trace_json()[-1]
     assert Box(last["box_lower"], last["box_upper"]).project([0, 1]).contains(sc.goal)
 
 
@@ -60,18 +62,18 @@ def _corridor_scenario(width):
 def test_too_narrow_corridor_is_stuck_and_applies_nothing():
     # the certified box is 0.3 wide, the corridor 0.25: no control can ever be certified
     sc = _corridor_scenario(0.25)
-    setup = make_setup(sc)
+    setup = make_platform(sc)
     ref = np.array([[4.6, y] for y in np.linspace(1.5, 9.0, 16)])
     tr = track(setup, ref, seed=0, max_steps=50, retries=2)
     assert tr.status == "stuck" and not tr.reached_goal
-    assert tr.records == [] and tr.steps == 0 and tr.collisions == 0
+    assert tr.trace_json() == [] and tr.steps == 0 and tr.collisions == 0
     assert tr.infeasible_steps == 3  # first try + 2 re-measurements
     assert "no certified control" in tr.message
 
 
 def test_wide_enough_corridor_is_tracked():
     sc = _corridor_scenario(0.6)
-    setup = make_setup(sc)
+    setup = make_platform(sc)
     ref = np.array([[4.6, y] for y in np.linspace(1.2, 9.0, 40)])
     tr = track(setup, ref, seed=3, disturbance="corners", max_steps=400)
     assert tr.status == "reached", tr.message
@@ -85,9 +87,9 @@ def test_closed_route_never_collides():
     sc = _corridor_scenario(0.6)
     wall = Box([-1, 5.0], [10, 5.5])
     sc = Scenario(**{**sc.__dict__, "obstacles": sc.obstacles + [wall]})
-    setup = make_setup(sc)
+    setup = make_platform(sc)
     try:
-        result = plan(sc, setup.model, seed=0, time_limit=3.0)
+        result = setup.plan(seed=0, time_limit=3.0)
     except PlanningError as exc:
         assert str(exc)
         ref = np.array([[4.6, y] for y in np.linspace(1.2, 9.0, 40)])  # a straight line through the wall
@@ -95,4 +97,4 @@ def test_closed_route_never_collides():
         pytest.fail(f"planned through a closed wall: {result.reference}")
     tr = track(setup, ref, seed=0, max_steps=150)
     assert tr.status in ("stuck", "step_limit") and tr.collisions == 0 and tr.box_escapes == 0
-    _check_run(setup, tr) if tr.records else None
+    _check_run(setup, tr) if tr.trace_json() else None

@@ -28,16 +28,10 @@ from ..boxes import Box
 from ..model import ReluMLP
 from ..scenario import Scenario
 from .paths import dijkstra_path, edge_weights_l1, path_length_l1
+from .settings import PlannerSettings
 
-__all__ = ["PlanResult", "PlanningError", "SafeSet", "ReachTree", "plan", "DEFAULTS", "control_grid", "boxes_filter"]
+__all__ = ["PlanResult", "PlanningError", "SafeSet", "ReachTree", "plan", "control_grid", "boxes_filter"]
 
-#: per-system planner defaults; a map's [planner] table and plan()'s keyword arguments override them
-DEFAULTS = {
-    "robot": {"clearance": 0.2, "goal_tolerance": 1e-6, "steer": "clip", "time_limit": 60.0, "max_nodes": 50_000,
-              "goal_bias": 0.05, "extend": 10, "heading_weight": 0.0},
-    "car": {"clearance": 0.5, "goal_tolerance": 1.5, "steer": "grid", "time_limit": 120.0, "max_nodes": 100_000,
-            "goal_bias": 0.05, "extend": 10, "heading_weight": 5.0, "body": True, "body_bins": 36},
-}
 POS = [0, 1]  # the position dimensions every distance is measured on
 
 
@@ -425,53 +419,29 @@ def _make_planner_class():
     return ReachabilityGuidedRRT, ob, oc
 
 
-def _settings(scenario: Scenario, overrides: dict) -> dict:
-    if scenario.system not in DEFAULTS:
-        raise PlanningError(f"no planner defaults for system {scenario.system!r}")
-    s = dict(DEFAULTS[scenario.system])
-    s.update({k: v for k, v in scenario.planner.items()})
-    s.update({k: v for k, v in overrides.items() if v is not None})
-    return s
-
-
-def plan(scenario: Scenario, model: ReluMLP, seed: int = 0, time_limit: float | None = None,
-         max_nodes: int | None = None, progress: Callable[[int, float], None] | None = None, *,
-         clearance: float | None = None, goal_tolerance: float | None = None, steer: str | None = None,
-         grid: int = 5, goal_bias: float | None = None, extend: int | None = None,
-         heading_weight: float | None = None,
+def plan(scenario: Scenario, model: ReluMLP, settings: PlannerSettings | None = None, *, seed: int = 0,
+         progress: Callable[[int, float], None] | None = None,
          state_filter: Callable[[np.ndarray], np.ndarray] | None = None) -> PlanResult:
     """Grow the reachability-guided RRT from ``scenario.start`` until the goal is reachable, then Dijkstra.
 
-    Settings not given here come from the map's ``[planner]`` table, then from ``DEFAULTS[system]``.
+    ``settings``: the resolved ``PlannerSettings`` (a system's platform gives them: its defaults, the map's
+    ``[planner]`` table and the overrides; ``None`` = the generic defaults with the map's table).
     ``progress(n_nodes, elapsed_s)`` is called every 200 nodes.  ``state_filter(states (N, n_x)) -> (N,) bool``
-    adds a validity test every tree node must pass.  For the car (setting ``body``, default on) every node's
-    body (``rrtguard.body.CarBody``) keeps ``clearance`` from the obstacles, via ``guard_obstacles``.
+    adds a validity test every tree node must pass (a platform's body test, for instance).
     Sampling uses a numpy Generator seeded with ``seed``, so runs are reproducible within one process.
     Raises ``PlanningError`` (with ``.partial``, the unsolved tree) when the goal is not reached within
-    ``time_limit`` seconds / ``max_nodes`` nodes.
+    the time / node limits.
     """
     n_x, n_u = scenario.state_box.dim, scenario.control_box.dim
     model.check_io(n_x, n_u, where=model.name)
-    st = _settings(scenario, {"time_limit": time_limit, "max_nodes": max_nodes, "clearance": clearance,
-                              "goal_tolerance": goal_tolerance, "steer": steer, "goal_bias": goal_bias,
-                              "extend": extend, "heading_weight": heading_weight})
-    st.update(seed=int(seed), grid=int(grid))
-    if scenario.system == "car" and st["body"]:
-        # the car's whole body must miss the obstacles, not just its rear axle
-        from ..body import CarBody, guard_obstacles
-
-        body_boxes = guard_obstacles(scenario.obstacles, scenario.state_box, CarBody(), n_bins=int(st["body_bins"]))
-        c = float(st["clearance"])
-        body_ok = boxes_filter(body_boxes, [c, c, 0.02])
-        user_filter = state_filter
-        state_filter = body_ok if user_filter is None else (lambda P: body_ok(P) & np.asarray(user_filter(P), bool))
-    safe = SafeSet(scenario.state_box, scenario.obstacles, st["clearance"], state_filter)
+    st = settings if settings is not None else PlannerSettings().resolve(scenario.planner)
+    safe = SafeSet(scenario.state_box, scenario.obstacles, st.clearance, state_filter)
     if np.any(safe.lower > safe.upper):
-        raise PlanningError(f"clearance {st['clearance']} leaves no room inside the state box {scenario.state_box}")
-    hw = float(st["heading_weight"])
+        raise PlanningError(f"clearance {st.clearance} leaves no room inside the state box {scenario.state_box}")
+    hw = float(st.heading_weight)
     weights = (1.0, 1.0) + ((hw,) if n_x >= 3 and hw > 0 else ())
     tree = ReachTree(model, scenario.control_box, safe, SafeSet(scenario.state_box, scenario.obstacles, 0.0, state_filter),
-                     control_grid(scenario.control_box, grid), steer=st["steer"], weights=weights)
+                     control_grid(scenario.control_box, st.grid), steer=st.steer, weights=weights)
     sample_box = scenario.state_box.project(list(range(len(weights))))
 
     Planner, ob, oc = _make_planner_class()
@@ -505,10 +475,10 @@ def plan(scenario: Scenario, model: ReluMLP, seed: int = 0, time_limit: float | 
     gstate = si.allocState()
     for m in range(n_x):
         gstate[m] = float(scenario.goal[m]) if m < 2 else float(scenario.start[m])
-    ss.setGoalState(gstate, max(float(st["goal_tolerance"]), 1e-9))
+    ss.setGoalState(gstate, max(float(st.goal_tolerance), 1e-9))
     rng = np.random.default_rng(seed)
     planner = Planner(si, tree, scenario.start, np.asarray(scenario.goal, dtype=np.float64), sample_box, rng,
-                      st["goal_bias"], float(st["goal_tolerance"]), int(st["max_nodes"]), progress, int(st["extend"]))
+                      st.goal_bias, float(st.goal_tolerance), int(st.max_nodes), progress, int(st.extend))
     ss.setPlanner(planner)
     from ompl import util as ou
 
@@ -516,21 +486,22 @@ def plan(scenario: Scenario, model: ReluMLP, seed: int = 0, time_limit: float | 
     ou.setLogLevel(ou.LogLevel.LOG_WARN)   # OMPL's "Info: solution found" lines are noise for the CLI
     try:
         t0 = time.perf_counter()
-        status = ss.solve(float(st["time_limit"]))
+        status = ss.solve(float(st.time_limit))
         plan_s = time.perf_counter() - t0
     finally:
         ou.setLogLevel(level)
     if planner.goal_node < 0 or not bool(status):
-        why = "node limit" if tree.n >= st["max_nodes"] else "time limit"
+        why = "node limit" if tree.n >= st.max_nodes else "time limit"
         err = PlanningError(f"{scenario.name}: no path to the goal {scenario.goal.tolist()} after {plan_s:.1f} s, "
                             f"{tree.n} tree nodes, {planner.iterations} samples ({why} reached; is the goal "
-                            f"cut off, or the clearance {st['clearance']} too large for a passage?)")
-        err.partial = _result(tree, -1, np.asarray(scenario.goal, float), plan_s, planner.iterations, st)
+                            f"cut off, or the clearance {st.clearance} too large for a passage?)")
+        err.partial = _result(tree, -1, np.asarray(scenario.goal, float), plan_s, planner.iterations, st, seed)
         raise err
-    return _result(tree, planner.goal_node, np.asarray(scenario.goal, float), plan_s, planner.iterations, st)
+    return _result(tree, planner.goal_node, np.asarray(scenario.goal, float), plan_s, planner.iterations, st, seed)
 
 
-def _result(tree: ReachTree, goal_node: int, goal: np.ndarray, plan_s: float, iterations: int, st: dict) -> PlanResult:
+def _result(tree: ReachTree, goal_node: int, goal: np.ndarray, plan_s: float, iterations: int,
+            st: PlannerSettings, seed: int) -> PlanResult:
     n = tree.n
     nodes = tree.X[:n].copy()
     parents = tree.parent[:n].copy()
@@ -543,5 +514,5 @@ def _result(tree: ReachTree, goal_node: int, goal: np.ndarray, plan_s: float, it
     return PlanResult(nodes=nodes, parents=parents, edges=edges, controls=controls, path=path,
                       reference=nodes[path[1:]].copy(), solved=solved, plan_s=plan_s, n_nodes=n, n_edges=len(edges),
                       path_length_l1=path_length_l1(nodes, path, POS), iterations=iterations,
-                      goal_error=float(np.abs(nodes[path[-1], POS] - goal).sum()), seed=int(st["seed"]),
-                      settings={k: st[k] for k in sorted(st)})
+                      goal_error=float(np.abs(nodes[path[-1], POS] - goal).sum()), seed=int(seed),
+                      settings=dict(sorted({**st.to_dict(), "seed": int(seed)}.items())))

@@ -1,0 +1,33 @@
+"""The systems: one module per system behind the ``Platform`` interface (``base.py``), and the registry.
+
+The registry below is the only place that knows system names: a map's ``system`` key picks a platform
+class, whose ``spec`` tells the map loader the dimensions and which bounds the system supplies itself.
+"""
+from __future__ import annotations
+
+from ..scenario import Scenario, SystemSpec
+from ..scenario import load_scenario as _load
+from .base import DISTURBANCE_MODES, Platform, WaypointPolicy, draw_disturbance
+from .car import CarKinematics, CarPlatform
+from .robot import RobotPlatform
+
+__all__ = ["SYSTEMS", "Platform", "WaypointPolicy", "RobotPlatform", "CarPlatform", "CarKinematics",
+           "load_scenario", "make_platform", "specs", "draw_disturbance", "DISTURBANCE_MODES"]
+
+#: system name -> its platform class (the registry)
+SYSTEMS: dict[str, type[Platform]] = {"robot": RobotPlatform, "car": CarPlatform}
+
+
+def specs() -> dict[str, SystemSpec]:
+    """What a map of each registered system must hold (for the map loader)."""
+    return {name: cls.spec for name, cls in SYSTEMS.items()}
+
+
+def load_scenario(path) -> Scenario:
+    """Read and validate a TOML map file of any registered system (``rrtguard.scenario.load_scenario``)."""
+    return _load(path, specs())
+
+
+def make_platform(scenario: Scenario, model=None, eps_x=None, **kw) -> Platform:
+    """The platform of ``scenario.system`` on ``scenario`` (options: ``planner`` overrides, ``encoding``)."""
+    return SYSTEMS[scenario.system](scenario, model, eps_x, **kw)

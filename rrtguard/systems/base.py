@@ -1,0 +1,221 @@
+"""The platform interface: everything one system knows, bound to one scenario, behind one small class.
+
+The closed loop, the planner, the plots, the adversary and the campaign hold no branch on a system's name:
+they ask the ``Platform``.  A platform owns
+
+* the true system (``step``, and whether the model error enters it as additive noise) and the disturbance
+  draws (``draw_disturbance``), all unseen by the controller, which knows only the net and the bounds;
+* the model and its eps_x (the system's default model when the user gives none), and the sensor;
+* the guard's obstacles (boxes of the full state space the certified box must miss) and the objective's
+  weights; the body, collisions and clearance of the real robot;
+* the planner's default settings and validity filter;
+* the waypoint-popping and goal policy; the plane's dimensions and labels for plots.
+
+A new system is one module with a ``Platform`` subclass and one line in the registry
+(``rrtguard/systems/__init__.py``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, ClassVar
+
+import numpy as np
+
+from ..boxes import Box
+from ..model import ReluMLP
+from ..planning.settings import PlannerSettings
+from ..scenario import Scenario, SystemSpec
+
+__all__ = ["Platform", "WaypointPolicy", "draw_disturbance", "DISTURBANCE_MODES"]
+
+DISTURBANCE_MODES = ("uniform", "corners")
+
+
+def draw_disturbance(rng: np.random.Generator, eps: np.ndarray, mode: str) -> np.ndarray:
+    """A disturbance w with |w| <= eps element-wise: ``uniform`` draws from the box, ``corners`` picks a
+    random vertex (each component at +-eps, the worst case for box propagation)."""
+    eps = np.asarray(eps, dtype=np.float64)
+    if mode == "uniform":
+        return rng.uniform(-eps, eps)
+    if mode == "corners":
+        return np.where(rng.random(eps.shape) < 0.5, -eps, eps)
+    raise ValueError(f"unknown disturbance mode {mode!r} (choose from {', '.join(DISTURBANCE_MODES)})")
+
+
+@dataclass(frozen=True)
+class WaypointPolicy:
+    """How the loop walks the reference (the paper's rule: pop x^(i) once it lies in the certified box).
+
+    lookahead: upcoming waypoints tested against the box; the loop pops through the furthest one inside.
+    pop_tolerance: a waypoint within this l_inf distance of the box (in the plane) counts as inside.
+    target_distance: aim at the first waypoint at least this far (l2, in the plane) from the last box's
+    centre, a pure-pursuit look-ahead (0: the current waypoint).
+    goal_tolerance: the run ends when the goal lies within this l1 distance of the box's plane projection.
+    """
+
+    lookahead: int = 1
+    pop_tolerance: float = 0.0
+    target_distance: float = 0.0
+    goal_tolerance: float = 0.0
+
+
+class Platform:
+    """One system on one scenario (see the module docstring).  Subclasses set the class attributes and
+    implement ``step`` and ``default_model``; every other hook has the point robot's behaviour."""
+
+    name: ClassVar[str]
+    spec: ClassVar[SystemSpec]
+    state_names: ClassVar[tuple[str, ...]]
+    control_names: ClassVar[tuple[str, ...]]
+    plane_labels: ClassVar[tuple[str, str]] = ("x", "y")
+    #: the model error enters the true system as additive process noise w_x (else the true system differs
+    #: from the net by itself, within eps_x)
+    additive_model_error: ClassVar[bool] = True
+    planner_defaults: ClassVar[PlannerSettings] = PlannerSettings()
+    policy: WaypointPolicy = WaypointPolicy()
+    #: what ``clearance`` measures: "point" (the state's plane position) or "body"
+    clearance_of: ClassVar[str] = "point"
+    body = None
+
+    def __init__(self, scenario: Scenario, model: ReluMLP | None = None, eps_x=None, *,
+                 planner: dict | None = None, encoding: str = "fast"):
+        self.scenario = scenario
+        self.plane_dims = (0, 1)
+        self.planner_settings = self.planner_defaults.resolve(scenario.planner, **(planner or {}))
+        self.model, self.eps_x = self._model_and_eps(model, eps_x)
+        self.encoding = encoding
+        self.sensor = self.make_sensor()
+        self.guard_obstacles: list[Box] = self.make_guard_obstacles()
+        self.weights = self.objective_weights()
+
+    # -- the model -------------------------------------------------------------------------------
+    def default_model(self) -> tuple[ReluMLP, np.ndarray | None]:
+        """The system's own net and, when its file stores one, its eps_x."""
+        raise NotImplementedError
+
+    def _model_and_eps(self, model, eps_x):
+        stored = None
+        if model is None:
+            model, stored = self.default_model()
+        model.check_io(self.spec.n_x, self.spec.n_u, where=model.name)
+        eps = next((e for e in (eps_x, stored, self.scenario.eps_x) if e is not None), None)
+        if eps is None:
+            raise ValueError(f"{model.name}: the {self.name} needs eps_x: store it in the model file (array eps_x) "
+                             f"or in the map's [uncertainty] eps_x")
+        return model, np.asarray(eps, dtype=np.float64)
+
+    @property
+    def eps_u(self) -> np.ndarray:
+        return self.scenario.eps_u
+
+    # -- the true system ---------------------------------------------------------------------------
+    def step(self, x, u) -> np.ndarray:
+        """The true dynamics (never seen by the controller)."""
+        raise NotImplementedError
+
+    # -- sensing and guarding --------------------------------------------------------------------
+    def make_sensor(self):
+        """An object with ``measure(x_true, rng, draw, prior) -> Measurement`` and
+        ``biased_noise(x_true, direction, eps)`` (rrtguard.localization)."""
+        from ..localization import BoxSensor
+
+        return BoxSensor(self.scenario.eps_y)
+
+    def make_guard_obstacles(self) -> list[Box]:
+        """Boxes of the full state space the certified box must miss: the plane obstacles x every other state."""
+        return self.scenario.state_obstacles()
+
+    def objective_weights(self) -> np.ndarray:
+        return np.ones(self.spec.n_x)
+
+    def make_guard(self, **kw):
+        """The ``SafetyGuard`` for this platform (keyword options pass through: encoding, backend, horizon, ...)."""
+        from ..control.guard import SafetyGuard
+
+        sc = self.scenario
+        return SafetyGuard(self.model, state_box=sc.state_box, control_box=sc.control_box, eps_x=self.eps_x,
+                           eps_u=self.eps_u, obstacles=self.guard_obstacles, encoding=kw.pop("encoding", self.encoding),
+                           weights=self.weights, **kw)
+
+    # -- planning ------------------------------------------------------------------------------
+    def planner_filter(self) -> Callable[[np.ndarray], np.ndarray] | None:
+        """An extra validity test for tree nodes (states (N, n_x) -> (N,) bool), or None."""
+        return None
+
+    def plan(self, seed: int = 0, progress=None, **overrides):
+        """The reachability-guided RRT with this platform's settings (``overrides`` replace given ones)."""
+        from ..planning.rrt import plan
+
+        settings = self.planner_settings.resolve(**overrides)
+        return plan(self.scenario, self.model, settings, seed=seed, progress=progress,
+                    state_filter=self.planner_filter() if settings.body else None)
+
+    # -- the real robot's geometry ------------------------------------------------------------------
+    def plane_point(self, x) -> np.ndarray:
+        return np.asarray(x, dtype=np.float64)[..., list(self.plane_dims)]
+
+    def clearance(self, x, border: bool = False) -> float:
+        """Distance from the real robot at state x to the nearest hazard: an obstacle or (``border``) the edge
+        of X's plane; negative by the penetration depth inside an obstacle."""
+        plane = self.scenario.plane_box
+        p = self.plane_point(x)
+        best = float(np.min(np.minimum(p - plane.lower, plane.upper - p))) if border else float("inf")
+        for o in self.scenario.obstacles:
+            gap = np.maximum(o.lower - p, p - o.upper)
+            d = float(np.linalg.norm(np.maximum(gap, 0.0))) if np.any(gap > 0) else float(np.max(gap))
+            best = min(best, d)
+        return best
+
+    def collides(self, x) -> bool:
+        """True when the real robot at state x touches an obstacle."""
+        p = self.plane_point(x)
+        return any(o.contains(p) for o in self.scenario.obstacles)
+
+    def outline(self, x) -> np.ndarray | None:
+        """The robot's outline in the plane at state x ((k, 2) polygon), or None for a point."""
+        return None
+
+    # -- the waypoint and goal policy ------------------------------------------------------------------
+    def passed(self, waypoint: np.ndarray, box: Box) -> bool:
+        """True when ``waypoint`` is behind the certified box (a robot that cannot stop drops it)."""
+        return False
+
+    def pop_waypoints(self, waypoints: list, box: Box) -> None:
+        """Pop the waypoints the certified box has reached (the paper: x^(i) is removed once it lies in the box),
+        through the furthest one inside within the look-ahead, and those ``passed``."""
+        d = list(self.plane_dims)
+        flat = box.project(d)
+        pol = self.policy
+        while waypoints:
+            window = waypoints[:max(1, pol.lookahead)]
+            inside = [i for i, w in enumerate(window) if flat.contains(w[d], tol=pol.pop_tolerance)]
+            if inside:
+                del waypoints[:inside[-1] + 1]
+                continue
+            if len(waypoints) > 1 and self.passed(waypoints[0], box):
+                waypoints.pop(0)
+                continue
+            break
+
+    def target(self, waypoints: list, prior: Box | None) -> np.ndarray:
+        """The waypoint the guard aims at this step (``WaypointPolicy.target_distance``)."""
+        if self.policy.target_distance <= 0 or prior is None:
+            return waypoints[0]
+        c = self.plane_point(prior.center)
+        for w in waypoints:
+            if np.hypot(*(self.plane_point(w) - c)) >= self.policy.target_distance:
+                return w
+        return waypoints[-1]
+
+    def goal_reached(self, box: Box) -> bool:
+        """The goal lies within ``goal_tolerance`` (l1) of the certified box's plane projection."""
+        return box.project(list(self.plane_dims)).distance_l1(self.scenario.goal) <= self.policy.goal_tolerance
+
+    def goal_waypoint(self, last: np.ndarray) -> np.ndarray:
+        """A waypoint at the goal position (the rest of the state as in ``last``), once all waypoints are popped."""
+        w = np.array(last, dtype=np.float64)
+        w[list(self.plane_dims)] = self.scenario.goal
+        return w
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.scenario.name}, {self.model})"

@@ -1,0 +1,131 @@
+"""The kinematic car of the paper's section 5: wheelbase 5 m, 2 m wide, a trained 8-4 net, beacon localization.
+
+Everything the car needs beyond the point robot lives here: its true kinematics (erratum: row 2 is
+p_y + v dt sin(theta) cos(delta)), the shipped net and its rigorous eps_x, the beacon localizer, the body
+(``rrtguard.body.CarBody``) and the body-grown, heading-binned obstacles that the guard's certified box
+must miss -- the *same* boxes the planner's tree nodes keep ``clearance`` from (one ``body_bins`` setting
+for both) -- and the tracking rules a car that cannot stop needs.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..boxes import Box
+from ..planning.settings import PlannerSettings
+from ..scenario import SystemSpec
+from .base import Platform, WaypointPolicy
+
+__all__ = ["CarKinematics", "CarPlatform"]
+
+
+@dataclass(frozen=True)
+class CarKinematics:
+    """x+ = (p_x + v dt cos(delta) cos(theta), p_y + v dt cos(delta) sin(theta), theta + v dt / l sin(delta)).
+
+    State (p_x, p_y, theta): rear-axle centre and heading; control (v, delta).  Deterministic: its gap to the
+    learned net is the model error bounded by eps_x."""
+
+    wheelbase: float = 5.0
+    dt: float = 0.1
+
+    def step(self, x, u) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float64)
+        u = np.asarray(u, dtype=np.float64)
+        px, py, th = x[..., 0], x[..., 1], x[..., 2]
+        v, d = u[..., 0], u[..., 1]
+        ds = v * self.dt * np.cos(d)
+        return np.stack([px + ds * np.cos(th), py + ds * np.sin(th),
+                         th + v * self.dt / self.wheelbase * np.sin(d)], axis=-1)
+
+
+class CarPlatform(Platform):
+    name = "car"
+    spec = SystemSpec(n_x=3, n_u=2, needs_eps_x=False, needs_eps_y=False)
+    state_names = ("px", "py", "theta")
+    control_names = ("v", "steer")
+    plane_labels = ("$p_x$ [m]", "$p_y$ [m]")
+    additive_model_error = False
+    clearance_of = "body"
+    kinematics = CarKinematics()
+    planner_defaults = PlannerSettings(clearance=0.5, goal_tolerance=1.5, steer="grid", time_limit=120.0,
+                                       max_nodes=100_000, goal_bias=0.05, extend=10, heading_weight=5.0,
+                                       body=True, body_bins=36)
+    #: weight of the heading (m per rad) in the guard's l1 objective
+    heading_weight = 0.5
+
+    def __init__(self, scenario, model=None, eps_x=None, **kw):
+        from ..body import CarBody
+
+        self.body = CarBody(wheelbase=self.kinematics.wheelbase)
+        super().__init__(scenario, model, eps_x, **kw)
+        # a car cannot stop: look ahead over the waypoints and aim 3 m ahead (pure pursuit); the planner ends its
+        # path within its goal tolerance of the goal, the loop pops within pop_tolerance of a box, and 1 m more
+        # allows for the car's tracking error
+        self.policy = WaypointPolicy(lookahead=10, pop_tolerance=0.3, target_distance=3.0,
+                                     goal_tolerance=float(self.planner_settings.goal_tolerance) + 0.3 + 1.0)
+
+    def default_model(self):
+        from ..learning.car_model import load_shipped_car_model, shipped_car_eps_x
+
+        return load_shipped_car_model(), shipped_car_eps_x()
+
+    def step(self, x, u) -> np.ndarray:
+        return self.kinematics.step(x, u)
+
+    def make_sensor(self):
+        from ..localization import BeaconLocalizer, BoxSensor
+
+        sc = self.scenario
+        if sc.eps_y is not None:
+            return BoxSensor(sc.eps_y)
+        return BeaconLocalizer.default_for(sc)
+
+    def _body_boxes(self) -> list[Box]:
+        from ..body import guard_obstacles
+
+        sc = self.scenario
+        return guard_obstacles(sc.obstacles, sc.state_box, self.body, n_bins=int(self.planner_settings.body_bins))
+
+    def make_guard_obstacles(self) -> list[Box]:
+        return self._body_boxes()
+
+    def objective_weights(self) -> np.ndarray:
+        return np.array([1.0, 1.0, self.heading_weight])
+
+    def planner_filter(self):
+        """Tree nodes whose whole body keeps ``clearance`` from the obstacles: outside the guard's body-grown boxes
+        grown by the clearance in the plane (and 0.02 rad in heading, for the bins' edges)."""
+        from ..planning.rrt import boxes_filter
+
+        c = float(self.planner_settings.clearance)
+        return boxes_filter(self.guard_obstacles, [c, c, 0.02])
+
+    def clearance(self, x, border: bool = False) -> float:
+        """Distance of the body polygon to the nearest obstacle (or X's plane edge); 0 on contact (shapely
+        distances are unsigned)."""
+        from shapely.geometry import box as sbox
+
+        sc = self.scenario
+        plane = sc.plane_box
+        poly = self.body.polygon(x)
+        frame = sbox(plane.lower[0], plane.lower[1], plane.upper[0], plane.upper[1])
+        best = (poly.distance(frame.exterior) if frame.contains(poly) else 0.0) if border else float("inf")
+        for o in sc.obstacles:
+            best = min(best, poly.distance(sbox(o.lower[0], o.lower[1], o.upper[0], o.upper[1])))
+        return float(best)
+
+    def collides(self, x) -> bool:
+        from shapely.geometry import box as sbox
+
+        poly = self.body.polygon(x)
+        return any(poly.intersects(sbox(o.lower[0], o.lower[1], o.upper[0], o.upper[1])) for o in self.scenario.obstacles)
+
+    def outline(self, x) -> np.ndarray:
+        return self.body.world_outline(x)
+
+    def passed(self, waypoint, box) -> bool:
+        """Behind the certified box's centre along its heading (both known to the controller, not the true state)."""
+        c = box.center
+        return float((waypoint[:2] - c[:2]) @ np.array([np.cos(c[2]), np.sin(c[2])])) < 0

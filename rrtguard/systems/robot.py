@@ -1,0 +1,32 @@
+"""The omnidirectional point robot of the paper's section 4: x+ = x + u + w_x, |w_x| <= eps_x.
+
+Its net is the authors' hand-built one (``rrtguard.model.robot_net``, erratum: it equals x + u on the
+domain), its sensor a box around the true state, and the paper's waypoint rule applies as printed.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..model import robot_net
+from ..planning.settings import PlannerSettings
+from ..scenario import SystemSpec
+from .base import Platform
+
+__all__ = ["RobotPlatform"]
+
+
+class RobotPlatform(Platform):
+    name = "robot"
+    spec = SystemSpec(n_x=2, n_u=2)
+    state_names = ("x", "y")
+    control_names = ("dx", "dy")
+    plane_labels = ("x", "y")
+    additive_model_error = True
+    planner_defaults = PlannerSettings(clearance=0.2, goal_tolerance=1e-6, steer="clip", time_limit=60.0,
+                                       max_nodes=50_000, goal_bias=0.05, extend=10, heading_weight=0.0)
+
+    def default_model(self):
+        return robot_net(), None
+
+    def step(self, x, u) -> np.ndarray:
+        return np.asarray(x, float) + np.asarray(u, float)
