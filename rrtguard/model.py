@@ -160,7 +160,9 @@ class ReluMLP:
 
     @classmethod
     def load(cls, path) -> "ReluMLP":
-        """Read an .npz holding ``W0, b0, W1, b1, ...``; errors name the file and the array."""
+        """Read an .npz holding ``W0, b0, W1, b1, ...``; errors name the file and the array.
+
+        ``rrtguard.io.load_model`` reads .npz, torch (.pt/.pth) and ONNX files by suffix."""
         model, _ = cls.load_with_extras(path)
         return model
 
