@@ -106,9 +106,9 @@ def test_gemm_trans_b_and_relu_on_input_and_output_are_exact(tmp_path):
     rng = np.random.default_rng(2)
     W = rng.normal(size=(2, 3)).astype(np.float32)
     nodes = [helper.make_node("Relu", ["x"], ["r"]),
-             helper.make_node("Gemm", ["r", "W", "b"], ["g"], transB=1),
+             helper.make_node("Gemm", ["r", "W"], ["g"], transB=1),  # no C: a zero bias
              helper.make_node("Relu", ["g"], ["y"])]
-    p = _graph(tmp_path / "relus.onnx", nodes, [("W", W), ("b", np.zeros(2))])
+    p = _graph(tmp_path / "relus.onnx", nodes, [("W", W)])
     model = load_model(p)
     z = rng.normal(size=(40, 3))
     want = np.maximum(np.maximum(z, 0) @ W.astype(np.float64).T, 0)
