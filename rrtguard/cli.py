@@ -56,6 +56,7 @@ def _stats(values, keys) -> dict | None:
 def _load_inputs(args):
     """Everything the user gave us, validated, before any output is written."""
     from .boxes import as_vector
+    from .io import load_model_with_extras
     from .systems import load_scenario, make_platform
 
     _check_plan_time(args)
@@ -67,7 +68,7 @@ def _load_inputs(args):
     model, eps_x = None, None
     try:
         if args.model is not None:
-            model, extras = _load_model_file(args.model)
+            model, extras = load_model_with_extras(args.model)
             model.check_io(n_x, n_u, where=f"{args.model}")
             if "eps_x" in extras:
                 eps_x = as_vector(extras["eps_x"], f"{args.model}: eps_x", n_x, nonneg=True)
@@ -75,41 +76,6 @@ def _load_inputs(args):
         return make_platform(scenario, model, eps_x, planner=overrides)
     except ValueError as exc:
         raise InputError(str(exc)) from None
-
-
-def _load_model_file(path) -> tuple:
-    """An .npz network (``ReluMLP.load_with_extras``) or a ``torch.save``d ``torch.nn.Sequential`` (.pt/.pth)
-    of Linear and ReLU layers; any problem is a ValueError naming the file."""
-    from .model import ReluMLP
-
-    path = Path(path)
-    if path.suffix.lower() not in (".pt", ".pth"):
-        return ReluMLP.load_with_extras(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: no such model file")
-    import torch
-    import torch.nn as nn
-
-    # weights_only: no arbitrary pickled code runs; the allow-list lets common non-ReLU layers load so
-    # that from_torch can name them instead of failing inside the unpickler
-    allowed = [nn.Sequential, nn.Linear, nn.ReLU, nn.Tanh, nn.Sigmoid, nn.LeakyReLU, nn.GELU, nn.ELU,
-               nn.Softplus, nn.SiLU, nn.Identity, nn.Dropout, nn.Flatten]
-    try:
-        with torch.serialization.safe_globals(allowed):
-            obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # UnpicklingError, RuntimeError (truncated zip), EOFError ...
-        import re
-
-        text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc))
-        unknown = re.search(r"Unsupported global: GLOBAL ([\w.]+)", text)
-        cause = (f"it contains {unknown.group(1)}; only Linear and ReLU layers are supported" if unknown else
-                 f"{type(exc).__name__}: {' '.join(text.split())[:120]}")
-        raise ValueError(f"{path}: not a torch.nn.Sequential of Linear and ReLU layers saved with torch.save "
-                         f"({cause})") from None
-    if not isinstance(obj, nn.Module):
-        raise ValueError(f"{path}: holds a {type(obj).__name__}, expected a whole torch.nn.Sequential "
-                         f"(torch.save(model), not its state_dict)")
-    return ReluMLP.from_torch(obj, name=str(path)), {}
 
 
 def _summary(platform, **fields) -> dict:
@@ -322,9 +288,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "adversarial (each step the choice that pushes the true state toward the certified "
                          "box's corner nearest an obstacle)")
     pt.add_argument("--max-steps", type=int, default=3000, metavar="N", help="step limit of the loop (default 3000)")
-    pt.add_argument("--model", metavar="FILE", help=".npz network (arrays W0, b0, W1, b1, ..., optional eps_x) "
-                    "or a .pt file holding a torch.save'd torch.nn.Sequential of Linear and ReLU layers, "
-                    "replacing the system's default one; its input/output sizes are checked against the map")
+    pt.add_argument("--model", metavar="FILE", help=".npz network (arrays W0, b0, W1, b1, ..., optional eps_x), "
+                    "a .pt/.pth file holding a torch.save'd torch.nn.Sequential of Linear and ReLU layers, or an "
+                    ".onnx graph of Gemm / MatMul+Add / Relu, replacing the system's default one; its input/output "
+                    "sizes are checked against the map")
     pt.add_argument("--plan-time", type=float, metavar="S",
                     help="planner time limit in seconds (default: the map's [planner] time_limit, else the system's)")
     pt.set_defaults(func=cmd_plan_and_track)

@@ -286,11 +286,11 @@ def test_bad_model_files(case, bad_models, small_map, tmp_path, capsys):
 def test_a_torch_relu_model_is_accepted_and_exact(small_map, tmp_path, capsys):
     import torch
 
-    from rrtguard.cli import _load_model_file
+    from rrtguard.io import load_model_with_extras
 
     seq = robot_net().to_torch()
     torch.save(seq, tmp_path / "robot.pt")
-    model, extras = _load_model_file(tmp_path / "robot.pt")
+    model, extras = load_model_with_extras(tmp_path / "robot.pt")
     z = np.random.default_rng(0).uniform(-1, 10, size=(50, 4))
     assert extras == {}
     assert np.array_equal(model.forward(z), seq(torch.as_tensor(z)).detach().numpy())
