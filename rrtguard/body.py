@@ -16,7 +16,7 @@ import numpy as np
 
 from .boxes import Box
 
-__all__ = ["CarBody", "guard_obstacles", "rotated_extent"]
+__all__ = ["CarBody", "guard_obstacles", "rotated_extent", "edge_walls"]
 
 _PAD = 1e-9   # outward cushion (m) on every computed extent: covers the float error of cos/sin and products
 
@@ -137,3 +137,10 @@ def guard_obstacles(obstacles_2d: list[Box], state_box: Box, body: CarBody, n_bi
             if g is not None:
                 out.append(g)
     return out
+
+
+def edge_walls(plane_box: Box) -> list[Box]:
+    """X's plane edges as four walls of zero thickness (degenerate boxes on the edges): grown by the body
+    (``guard_obstacles``) they keep the whole body, not only the rear axle, inside X's plane."""
+    (x0, y0), (x1, y1) = plane_box.lower, plane_box.upper
+    return [Box([x0, y0], [x0, y1]), Box([x1, y0], [x1, y1]), Box([x0, y0], [x1, y0]), Box([x0, y1], [x1, y1])]

@@ -150,6 +150,8 @@ def run_one(spec: RunSpec) -> dict:
         rec.update(status=str(tr.status), reached=bool(tr.reached_goal), steps=int(tr.steps),
                    collisions=int(tr.collisions), box_escapes=int(tr.box_escapes),
                    infeasible_steps=int(tr.infeasible_steps), min_clearance=_finite_or_none(clearance),
+                   tracking_error=tr.tracking_error_stats(),
+                   guard_binaries_median=(float(np.median([r.n_binaries for r in tr.records])) if tr.records else None),
                    guard_ms={k: round(float(v), 4) for k, v in st.items()} | {"n": len(tr.guard_ms)},
                    guard_ms_samples=[round(float(g), 3) for g in tr.guard_ms], message=tr.message)
     except Exception as exc:  # a bug, not a property of the run: recorded loudly, the campaign goes on
@@ -228,8 +230,16 @@ def _stats(records: list[dict]) -> dict:
     g = np.concatenate([np.asarray(r.get("guard_ms_samples") or [], float) for r in records]) if records else np.zeros(0)
     clear = [r["min_clearance"] for r in records if r.get("min_clearance") is not None]
     status = [r["status"] for r in records]
+    te = [r["tracking_error"] for r in records if (r.get("tracking_error") or {}).get("mean") is not None]
+    bins = [r["guard_binaries_median"] for r in records if r.get("guard_binaries_median") is not None]
+    reached_steps = [r["steps"] for r in records if r["status"] == "reached"]
     return {
         "runs": len(records),
+        "reach_rate": status.count("reached") / len(records) if records else None,
+        "median_steps_to_goal": float(np.median(reached_steps)) if reached_steps else None,
+        "tracking_error_mean": float(np.mean([t["mean"] for t in te])) if te else None,
+        "tracking_error_max": float(np.max([t["max"] for t in te])) if te else None,
+        "guard_binaries_median": float(np.median(bins)) if bins else None,
         "steps": int(sum(r["steps"] for r in records)),
         "reached": status.count("reached"),
         "stuck": status.count("stuck"),
@@ -242,6 +252,7 @@ def _stats(records: list[dict]) -> dict:
         "min_clearance": min(clear) if clear else None,
         "guard_calls": int(g.size),
         "guard_ms_median": float(np.median(g)) if g.size else None,
+        "guard_ms_p90": float(np.percentile(g, 90)) if g.size else None,
         "guard_ms_p99": float(np.percentile(g, 99)) if g.size else None,
         "guard_ms_max": float(np.max(g)) if g.size else None,
         "wall_s": float(sum(r.get("wall_s", 0.0) for r in records)),

@@ -143,7 +143,7 @@ def cmd_plan_and_track(args) -> int:
                        infeasible_steps=tr.infeasible_steps,
                        guard_ms={k: v for k, v in tr.guard_ms_stats().items() if k in ("median", "p90", "max")},
                        plan_s=plan_s, tree_nodes=result.n_nodes, path_waypoints=len(result.reference),
-                       min_clearance=tr.min_clearance, seed=args.seed, disturbance=args.disturbance,
+                       min_clearance=tr.min_clearance, tracking_error=tr.tracking_error_stats(), seed=args.seed, disturbance=args.disturbance,
                        encoding=platform.encoding,
                        guard_binaries=_stats([r.n_binaries for r in tr.records], ("median", "max")))
     if platform.body is not None:

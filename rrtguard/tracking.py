@@ -22,7 +22,7 @@ import numpy as np
 from .boxes import Box
 from .systems.base import Platform, draw_disturbance
 
-__all__ = ["RunStatus", "StepRecord", "TrackResult", "track"]
+__all__ = ["RunStatus", "StepRecord", "TrackResult", "track", "polyline_distance"]
 
 
 class RunStatus(str, Enum):
@@ -76,6 +76,8 @@ class TrackResult:
     records: list[StepRecord] = field(default_factory=list)
     message: str = ""
     min_clearance: float = float("inf")   # smallest distance of the real robot (or its body) to an obstacle
+    #: distance of each true position (plane) to the reference path (start then waypoints, as a polyline)
+    tracking_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def reached_goal(self) -> bool:
@@ -88,6 +90,23 @@ class TrackResult:
 
     def trace_json(self) -> list[dict]:
         return [r.to_json() for r in self.records]
+
+    def tracking_error_stats(self) -> dict:
+        """Mean and max distance of the true positions to the reference path (None before the first step)."""
+        e = self.tracking_error
+        return {"mean": float(e.mean()), "max": float(e.max())} if e.size else {"mean": None, "max": None}
+
+
+def polyline_distance(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """Euclidean distance of each point (N, 2) to the polyline through ``vertices`` (M, 2)."""
+    P = np.asarray(points, dtype=np.float64)[:, None, :]
+    V = np.asarray(vertices, dtype=np.float64)
+    if len(V) == 1:
+        return np.linalg.norm(P[:, 0] - V[0], axis=1)
+    a, b = V[:-1][None], V[1:][None]
+    ab = b - a
+    t = np.clip(((P - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(P - (a + t[..., None] * ab), axis=-1).min(axis=1)
 
 
 def _guarded_control(platform: Platform, guard, meas, x_ref, res: TrackResult, obs):
@@ -191,4 +210,7 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
             waypoints.append(platform.goal_waypoint(x_ref))
     else:
         res.message = f"step limit {max_steps} reached with {len(waypoints)} waypoints left"
+    if res.records:
+        path = platform.plane_point(np.vstack([np.asarray(sc.start, float)[None], np.asarray(reference, float)]))
+        res.tracking_error = polyline_distance(platform.plane_point(np.array([r.x_next for r in res.records])), path)
     return res

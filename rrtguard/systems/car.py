@@ -82,14 +82,13 @@ class CarPlatform(Platform):
             return BoxSensor(sc.eps_y)
         return BeaconLocalizer.default_for(sc)
 
-    def _body_boxes(self) -> list[Box]:
-        from ..body import guard_obstacles
+    def make_guard_obstacles(self) -> list[Box]:
+        """The obstacles and X's plane edges (walls for the body), grown by the body per heading bin."""
+        from ..body import edge_walls, guard_obstacles
 
         sc = self.scenario
-        return guard_obstacles(sc.obstacles, sc.state_box, self.body, n_bins=int(self.planner_settings.body_bins))
-
-    def make_guard_obstacles(self) -> list[Box]:
-        return self._body_boxes()
+        walls = list(sc.obstacles) + edge_walls(sc.plane_box)
+        return guard_obstacles(walls, sc.state_box, self.body, n_bins=int(self.planner_settings.body_bins))
 
     def objective_weights(self) -> np.ndarray:
         return np.array([1.0, 1.0, self.heading_weight])
@@ -117,10 +116,14 @@ class CarPlatform(Platform):
         return float(best)
 
     def collides(self, x) -> bool:
+        """The body touches an obstacle or leaves X's plane (its edges are walls for the body)."""
         from shapely.geometry import box as sbox
 
+        sc = self.scenario
         poly = self.body.polygon(x)
-        return any(poly.intersects(sbox(o.lower[0], o.lower[1], o.upper[0], o.upper[1])) for o in self.scenario.obstacles)
+        frame = sbox(sc.plane_box.lower[0], sc.plane_box.lower[1], sc.plane_box.upper[0], sc.plane_box.upper[1])
+        return not frame.contains(poly) or any(poly.intersects(sbox(o.lower[0], o.lower[1], o.upper[0], o.upper[1]))
+                                               for o in sc.obstacles)
 
     def outline(self, x) -> np.ndarray:
         return self.body.world_outline(x)
