@@ -72,10 +72,5 @@ class CarSystem:
         return np.stack([px + ds * np.cos(th), py + ds * np.sin(th),
                          th + v * self.dt / self.wheelbase * np.sin(d)], axis=-1)
 
-    def default_model(self) -> ReluMLP:
-        from .training import load_shipped_car_model  # the shipped, trained 8-4 net
-
-        return load_shipped_car_model()
-
 
 SYSTEMS = {"robot": RobotSystem(), "car": CarSystem()}

@@ -2,7 +2,7 @@
 
     nice .venv/bin/python scripts/train_car.py [--out FILE] [--samples N] [--epochs E] [--restarts R] [--seed S]
 
-Prints the empirical train / test maxima and the rigorous eps_x bound (see rrtguard.training.bound_eps_x).
+Prints the empirical train / test maxima and the rigorous eps_x bound (see rrtguard.learning.bound.bound_eps_x).
 """
 from __future__ import annotations
 
@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rrtguard.training import SHIPPED_MODEL, save_car_model, train_car_model
+from rrtguard.learning import SHIPPED_MODEL, save_car_model, train_car_model
+from rrtguard.systems import CarSystem
 
 
 def main() -> None:
@@ -26,7 +27,7 @@ def main() -> None:
     ap.add_argument("--grid", default="512,16,256", help="bound grid cells over (theta, v, delta)")
     a = ap.parse_args()
     t = time.time()
-    res = train_car_model(n_train=a.samples, epochs=a.epochs, seed=a.seed, restarts=a.restarts,
+    res = train_car_model(CarSystem(), n_train=a.samples, epochs=a.epochs, seed=a.seed, restarts=a.restarts,
                           bound_grid=tuple(int(g) for g in a.grid.split(",")))
     save_car_model(res, a.out)
     deg = lambda e: f"[{e[0]:.4f} m, {e[1]:.4f} m, {np.rad2deg(e[2]):.3f} deg]"

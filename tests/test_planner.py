@@ -329,7 +329,7 @@ def test_car_planning_with_body_clearance(tmp_path):
 
 def _car_model():
     try:
-        from rrtguard.training import load_shipped_car_model
+        from rrtguard.learning import load_shipped_car_model
 
         return load_shipped_car_model()
     except Exception as exc:   # not trained / shipped yet

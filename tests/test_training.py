@@ -1,4 +1,4 @@
-"""The car's learned 8-4 net (rrtguard.training): training end to end, folding, and the rigorous eps_x bound."""
+"""The car's learned 8-4 net (rrtguard.learning): training end to end, folding, and the rigorous eps_x bound."""
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -6,8 +6,9 @@ from hypothesis import given, settings, strategies as st
 from rrtguard.boxes import Box
 from rrtguard.model import ReluMLP
 from rrtguard.systems import CarSystem
-from rrtguard.training import (_PASS_OFFSET, _fold, bound_eps_x, car_domain, empirical_error, load_car_model,
-                               load_shipped_car_model, save_car_model, shipped_car_eps_x, train_car_model)
+from rrtguard.learning import (bound_eps_x, car_domain, empirical_error, load_car_model, load_shipped_car_model,
+                               save_car_model, shipped_car_eps_x, train_car_model)
+from rrtguard.learning.car_model import _PASS_OFFSET, _fold
 
 CAR = CarSystem()
 X_PAPER = Box([-50.0, -50.0, -np.pi], [50.0, 50.0, np.pi])
@@ -16,7 +17,7 @@ U_PAPER = Box([2.0, -0.6], [5.0, 0.6])
 
 @pytest.fixture(scope="module")
 def tiny():
-    return train_car_model(n_train=2000, epochs=2, restarts=1, n_test=20_000, bound_grid=(16, 2, 8),
+    return train_car_model(CAR, n_train=2000, epochs=2, restarts=1, n_test=20_000, bound_grid=(16, 2, 8),
                            progress=False, seed=3)
 
 
@@ -105,3 +106,27 @@ def test_bad_inputs(tmp_path):
                              (np.ones((3, 4)), np.zeros(3))]), CAR)
     with pytest.raises(ValueError, match="no such model file"):
         load_car_model(tmp_path / "missing.npz")
+
+
+def test_learning_imports_no_system_and_no_torch():
+    """rrtguard.learning stands below the systems, the loop, the planner and the guard; torch only when training."""
+    import subprocess
+    import sys
+
+    code = ("import sys, rrtguard.learning\n"
+            "bad = [m for m in sys.modules if m == 'torch' or m.split('.')[:2] in (['rrtguard', 'systems'], "
+            "['rrtguard', 'tracking'], ['rrtguard', 'planning'], ['rrtguard', 'control'])]\n"
+            "print(bad)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
+
+
+def test_kinematics_must_look_like_the_car():
+    model = load_shipped_car_model()
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError, match="kinematics"):
+        empirical_error(model, None, 10, rng)
+    with pytest.raises(ValueError, match="kinematics.wheelbase"):
+        bound_eps_x(model, type("K", (), {"step": CAR.step, "dt": 0.1, "wheelbase": 0.0})())
+    with pytest.raises(ValueError, match="kinematics.dt"):
+        train_car_model(type("K", (), {"step": CAR.step, "wheelbase": 5.0})(), n_train=10, progress=False)
