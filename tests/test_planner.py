@@ -153,6 +153,85 @@ def test_plan_json_round_trip_and_plot(tmp_path):
     assert out.stat().st_size > 10_000 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+# -- the OMPL planner reads its query from the problem definition -------------------------------------------------
+
+def _ompl_setup(X: Box, U: Box, obstacles):
+    """A bare oc.SimpleSetup for the robot net, as plan() builds it, and its ReachTree."""
+    from ompl import base as ob, control as oc
+
+    model = robot_net()
+    space = ob.RealVectorStateSpace(2)
+    b = ob.RealVectorBounds(2)
+    b.low, b.high = X.lower.tolist(), X.upper.tolist()
+    space.setBounds(b)
+    cspace = oc.RealVectorControlSpace(space, 2)
+    cb = ob.RealVectorBounds(2)
+    cb.low, cb.high = U.lower.tolist(), U.upper.tolist()
+    cspace.setBounds(cb)
+    ss = oc.SimpleSetup(cspace)
+    safe = SafeSet(X, obstacles, 0.1)
+    ss.setStateValidityChecker(lambda s: bool(SafeSet(X, obstacles).contains_point([s[0], s[1]])))
+
+    def propagate(s, u, duration, result):   # f~ = x + u
+        result[0], result[1] = s[0] + u[0], s[1] + u[1]
+
+    ss.setStatePropagator(propagate)
+    si = ss.getSpaceInformation()
+    si.setPropagationStepSize(1.0)
+    si.setMinMaxControlDuration(1, 1)
+    tree = ReachTree(model, U, safe, SafeSet(X, obstacles), control_grid(U, 5), steer="clip")
+    return ss, si, tree
+
+
+def test_ompl_planner_reads_start_and_goal_from_the_problem_definition():
+    from ompl import base as ob
+
+    from rrtguard.planning.ompl_planner import ReachabilityGuidedRRT
+
+    X, U = Box([-1.0, -1.0], [6.0, 6.0]), Box([-0.25, -0.25], [0.25, 0.25])
+    ss, si, tree = _ompl_setup(X, U, [Box([1.0, 1.0], [4.0, 4.0])])
+    start, goal = si.allocState(), si.allocState()
+    start[0], start[1], goal[0], goal[1] = 5.5, 0.5, 0.5, 5.0     # not the SMALL map's start and goal
+    ss.setStartAndGoalStates(start, goal, 1e-6)
+    planner = ReachabilityGuidedRRT(si, tree, np.random.default_rng(0), goal_bias=0.1, extend=10, max_nodes=20_000)
+    ss.setPlanner(planner)
+    status = ss.solve(30.0)
+    assert status == ob.PlannerStatus.EXACT_SOLUTION and planner.goal_node >= 0
+    np.testing.assert_array_equal(tree.X[0], [5.5, 0.5])                  # the root is the pdef's start
+    np.testing.assert_allclose(tree.X[planner.goal_node], [0.5, 5.0], atol=1e-12)
+    path = ss.getSolutionPath()                                            # published back into the pdef
+    states = path.getStates()
+    assert [states[0][0], states[0][1]] == [5.5, 0.5]
+    np.testing.assert_allclose([states[-1][0], states[-1][1]], [0.5, 5.0], atol=1e-12)
+    assert len(path.getControls()) == len(states) - 1
+
+
+def test_ompl_planner_parameters_are_checked():
+    from rrtguard.planning.ompl_planner import ReachabilityGuidedRRT
+
+    ss, si, tree = _ompl_setup(Box([-1.0, -1.0], [6.0, 6.0]), Box([-0.25, -0.25], [0.25, 0.25]), [])
+    planner = ReachabilityGuidedRRT(si, tree, np.random.default_rng(0))
+    planner.goal_bias, planner.extend, planner.max_nodes = 0.5, 3, 100
+    assert (planner.goal_bias, planner.extend, planner.max_nodes) == (0.5, 3, 100)
+    np.testing.assert_array_equal(planner.sample_box.lower, [-1.0, -1.0])   # from the state space's bounds
+    with pytest.raises(ValueError, match="goal_bias"):
+        planner.goal_bias = 1.5
+    with pytest.raises(ValueError, match="extend"):
+        planner.extend = 0
+    with pytest.raises(ValueError, match="max_nodes"):
+        planner.max_nodes = 2.5
+
+
+def test_start_inside_the_clearance_still_plans(tmp_path):
+    """The start is exempt from the planner's clearance (OMPL's checker is X minus the obstacles only)."""
+    p = tmp_path / "tight.toml"
+    p.write_text(SMALL.replace("start = [5.0, 5.0]", "start = [4.05, 4.05]"))
+    sc = load_scenario(p)
+    r = plan(sc, robot_net(), seed=0, time_limit=30)
+    np.testing.assert_array_equal(r.nodes[0], [4.05, 4.05])
+    check_tree(sc, robot_net(), r, clearance=0.2, goal_tol=1e-9)
+
+
 # -- Shkolnik's selection rule against a direct computation --------------------------------------------------------
 
 @settings(max_examples=60, deadline=None)

@@ -347,84 +347,6 @@ class ReachTree:
         return None
 
 
-def _make_planner_class():
-    """The OMPL planner class (built lazily: OMPL is imported only when planning)."""
-    from ompl import base as ob, control as oc
-
-    class ReachabilityGuidedRRT(ob.Planner):
-        """RG-RRT as an ``ob.Planner``: OMPL gives the termination condition and receives the solution path."""
-
-        def __init__(self, si, tree: ReachTree, start, goal, sample_box: Box, rng, goal_bias: float, goal_tol: float,
-                     max_nodes: int, progress: Callable | None, extend: int = 1):
-            super().__init__(si, "ReachabilityGuidedRRT")
-            self.si_, self.tree, self.start, self.goal, self.sample_box = si, tree, start, goal, sample_box
-            self.goal_z = np.r_[goal, np.zeros(tree.m - 2)]   # heading entries unused (pos_only)
-            self.rng, self.goal_bias, self.goal_tol, self.max_nodes = rng, goal_bias, goal_tol, max_nodes
-            self.progress, self.goal_node, self.iterations, self.extend = progress, -1, 0, max(1, int(extend))
-
-        def _try_goal(self, i: int) -> bool:
-            hit = self.tree.goal_step(i, self.goal, self.goal_tol)
-            if hit is None:
-                return False
-            self.goal_node = self.tree.add(hit[0], i, hit[1])
-            return True
-
-        def solve(self, ptc):
-            tree, rng = self.tree, self.rng
-            t0 = time.perf_counter()
-            root = tree.add(np.asarray(self.start, dtype=np.float64), -1, None)
-            solved = self._try_goal(root)
-            next_report = 200
-            while not solved and tree.n < self.max_nodes and not ptc():
-                self.iterations += 1
-                # a goal sample has a free heading: measured on the position only
-                pos_only = bool(rng.random() < self.goal_bias)
-                q = self.goal_z if pos_only else tree.scale(rng.uniform(self.sample_box.lower, self.sample_box.upper))
-                i, _, d_node = tree.select(q, pos_only)
-                # extend: keep stepping toward q from the newest node while its reachable set gets closer
-                for _ in range(self.extend):
-                    if i < 0 or tree.n >= self.max_nodes:
-                        break
-                    new = tree.steer_from(i, q, d_node, pos_only)
-                    if new is None:
-                        break
-                    i = tree.add(new[0], i, new[1])
-                    solved = self._try_goal(i)
-                    d_node = tree.node_dist(i, q, pos_only)
-                    if solved or d_node <= 1e-12:
-                        break
-                if self.progress is not None and tree.n >= next_report:
-                    self.progress(tree.n, time.perf_counter() - t0)
-                    next_report = tree.n + 200
-            if solved:
-                self._publish()
-            return ob.PlannerStatus(bool(solved), False)
-
-        def _publish(self) -> None:
-            """Hand the tree's route to OMPL's problem definition as a control path."""
-            si, tree = self.si_, self.tree
-            chain = [self.goal_node]
-            while tree.parent[chain[-1]] >= 0:
-                chain.append(int(tree.parent[chain[-1]]))
-            chain.reverse()
-            path = oc.PathControl(si)
-            path.append(self._state(chain[0]))
-            c = si.allocControl()
-            for k in chain[1:]:
-                for m in range(tree.n_u):
-                    c[m] = float(tree.ctrl[k, m])
-                path.append(self._state(k), c, si.getPropagationStepSize())
-            self.getProblemDefinition().addSolutionPath(path, False, 0.0, self.getName())
-
-        def _state(self, k: int):
-            s = self.si_.allocState()
-            for m in range(self.tree.n_x):
-                s[m] = float(self.tree.X[k, m])
-            return s
-
-    return ReachabilityGuidedRRT, ob, oc
-
-
 def _settings(scenario: Scenario, overrides: dict) -> dict:
     if scenario.system not in DEFAULTS:
         raise PlanningError(f"no planner defaults for system {scenario.system!r}")
@@ -472,9 +394,10 @@ def plan(scenario: Scenario, model: ReluMLP, seed: int = 0, time_limit: float | 
     weights = (1.0, 1.0) + ((hw,) if n_x >= 3 and hw > 0 else ())
     tree = ReachTree(model, scenario.control_box, safe, SafeSet(scenario.state_box, scenario.obstacles, 0.0, state_filter),
                      control_grid(scenario.control_box, grid), steer=st["steer"], weights=weights)
-    sample_box = scenario.state_box.project(list(range(len(weights))))
 
-    Planner, ob, oc = _make_planner_class()
+    from ompl import base as ob, control as oc
+
+    from .ompl_planner import ReachabilityGuidedRRT   # OMPL is imported only when planning
     space = ob.RealVectorStateSpace(n_x)
     b = ob.RealVectorBounds(n_x)
     b.low, b.high = scenario.state_box.lower.tolist(), scenario.state_box.upper.tolist()
@@ -493,7 +416,10 @@ def plan(scenario: Scenario, model: ReluMLP, seed: int = 0, time_limit: float | 
         for m in range(n_x):
             result[m] = float(xn[m])
 
-    ss.setStateValidityChecker(lambda s: bool(safe.contains(read(s))))
+    # OMPL's validity is X_s = X minus the obstacles; the planner's clearance and filters apply to the tree
+    # only (the start is exempt from them, and OMPL skips a start its checker rejects)
+    valid = SafeSet(scenario.state_box, scenario.obstacles)
+    ss.setStateValidityChecker(lambda s: bool(valid.contains_point(read(s))))
     ss.setStatePropagator(propagate)
     si = ss.getSpaceInformation()
     si.setPropagationStepSize(1.0)
@@ -506,9 +432,8 @@ def plan(scenario: Scenario, model: ReluMLP, seed: int = 0, time_limit: float | 
     for m in range(n_x):
         gstate[m] = float(scenario.goal[m]) if m < 2 else float(scenario.start[m])
     ss.setGoalState(gstate, max(float(st["goal_tolerance"]), 1e-9))
-    rng = np.random.default_rng(seed)
-    planner = Planner(si, tree, scenario.start, np.asarray(scenario.goal, dtype=np.float64), sample_box, rng,
-                      st["goal_bias"], float(st["goal_tolerance"]), int(st["max_nodes"]), progress, int(st["extend"]))
+    planner = ReachabilityGuidedRRT(si, tree, np.random.default_rng(seed), progress, goal_bias=st["goal_bias"],
+                                    extend=st["extend"], max_nodes=st["max_nodes"])
     ss.setPlanner(planner)
     from ompl import util as ou
 
@@ -520,6 +445,8 @@ def plan(scenario: Scenario, model: ReluMLP, seed: int = 0, time_limit: float | 
         plan_s = time.perf_counter() - t0
     finally:
         ou.setLogLevel(level)
+    if status == ob.PlannerStatus.INVALID_START:
+        raise PlanningError(f"{scenario.name}: the start {scenario.start.tolist()} is outside X or in an obstacle")
     if planner.goal_node < 0 or not bool(status):
         why = "node limit" if tree.n >= st["max_nodes"] else "time limit"
         err = PlanningError(f"{scenario.name}: no path to the goal {scenario.goal.tolist()} after {plan_s:.1f} s, "
