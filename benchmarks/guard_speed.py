@@ -137,7 +137,7 @@ def car_case(rng, n_steps, hidden=(8, 4), n_extra=0, n_obs=20, plain=False):
 def shipped_case(rng, n_steps):
     """The trained car net shipped with the package (rrtguard/data/car_8_4.npz), if it exists yet."""
     try:
-        from rrtguard.training import load_shipped_car_model, shipped_car_eps_x
+        from rrtguard.learning import load_shipped_car_model, shipped_car_eps_x
 
         model, eps_x = load_shipped_car_model(), shipped_car_eps_x()
     except Exception as exc:  # not trained yet

@@ -245,9 +245,10 @@ def cmd_train(args) -> int:
     out = Path(args.out)
     if not out.parent.exists():
         raise InputError(f"--out {out}: folder {out.parent} does not exist")
-    from .training import save_car_model, train_car_model
+    from .learning import save_car_model, train_car_model
+    from .systems import CarKinematics
 
-    res = train_car_model(n_train=args.samples, epochs=args.epochs, seed=args.seed, progress=not args.quiet)
+    res = train_car_model(CarKinematics(), n_train=args.samples, epochs=args.epochs, seed=args.seed, progress=not args.quiet)
     save_car_model(res, out)
     print(f"rrtguard: wrote {out}: eps_x = {np.round(res.eps_x, 5).tolist()} "
           f"(empirical train max {np.round(res.eps_x_train, 5).tolist()}, test max {np.round(res.eps_x_test, 5).tolist()})")
