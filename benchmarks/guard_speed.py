@@ -166,7 +166,7 @@ def pct(v, q):
 
 
 def summarize(name, enc, g, rows):
-    st = [r[0] for r in rows]
+    st = [str(r[0]) for r in rows]
     tot = np.array([r[3] for r in rows])
     ov = np.array([r[4] for r in rows])
     hs = np.array([r[5] for r in rows])

@@ -1,13 +1,17 @@
 """The MILP safety guard (eq. mip): soundness by sampling, agreement with the certificate, optimality
 against a brute-force grid, equal optima across encodings and backends, clear errors on bad input."""
+import dataclasses
+import json
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from test_guard_helpers import make_guard, random_problem, sample_next_states
 
 from rrtguard import Box, SafetyGuard
+from rrtguard.control import GuardResult, GuardStatus
 from rrtguard.model import robot_net
-from test_guard_helpers import make_guard, random_problem, sample_next_states
 
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -49,7 +53,7 @@ def test_random_nets_sound_and_exact(seed, n_x, hidden, n_obs):
 
 def _grid_best(p, g, n=81):
     """Brute force: plain interval propagation at each u~ of an n x n grid over U; best safe objective."""
-    U, X, model = p["U"], p["X"], p["model"]
+    U, X = p["U"], p["X"]
     u1, u2 = np.meshgrid(np.linspace(U.lower[0], U.upper[0], n), np.linspace(U.lower[1], U.upper[1], n))
     us = np.c_[u1.ravel(), u2.ravel()]
     lo_x = np.maximum(X.lower, p["y"] - p["eps_y"])
@@ -132,12 +136,15 @@ def test_cvxpy_grows_slots_and_weights_apply():
     g = make_guard(p, backend="cvxpy", n_slots=1)
     gh = make_guard(p, backend="highs")
     ys = np.random.default_rng(0).uniform(-2.5, 2.5, size=(3, 2))
+    slots = []
     for y in ys:
         rc = g.solve(y, p["eps_y"], p["x_ref"])
         rh = gh.solve(y, p["eps_y"], p["x_ref"])
+        slots.append(g.n_slots)
         assert rc.status == rh.status
         if rc.status == "optimal":
             assert abs(rc.objective - rh.objective) < 1e-6
+    assert slots[-1] > 1 and slots == sorted(slots)  # the fixed-size problem grew (rebuilt) as needed
 
     # weights: with weight 0 on dimension 1 only dimension 0 counts, and the optimum can only improve
     q = random_problem(8, 2, (4,), 0)
@@ -231,6 +238,20 @@ def test_solver_exception_gives_error(monkeypatch):
     monkeypatch.setattr(g._backend, "solve", boom)
     r = g.solve(p["y"], p["eps_y"], p["x_ref"])
     assert r.status == "error" and r.u is None and "HiGHS crashed" in r.message
+    # the message names where the exception came from, so it cannot pass for an infeasible step
+    assert "RuntimeError" in r.message and "test_guard.py:" in r.message and "boom" in r.message
+    assert r.status is GuardStatus.ERROR and not r.ok
+
+
+def test_result_is_typed_and_frozen():
+    p = random_problem(5, 2, (4,), 0)
+    r = make_guard(p).solve(p["y"], p["eps_y"], p["x_ref"])
+    assert r.status is GuardStatus.OPTIMAL and r.status == "optimal" and r.ok
+    assert f"{r.status}" == "optimal" and json.dumps(r.status) == '"optimal"'
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.status = GuardStatus.UNCERTIFIED
+    with pytest.raises(TypeError):
+        GuardResult(GuardStatus.OPTIMAL)  # keyword only
 
 
 @settings(max_examples=40, **SETTINGS)

@@ -1,13 +1,14 @@
-"""The highspy backend's per-layout cache (formulation.CompactTemplate): a filled template is bit for bit
+"""The highspy backend's per-layout cache (layout_cache.CompactTemplate): a filled template is bit for bit
 the model ``assemble`` writes (with exact zeros dropped), and the guard's results do not depend on it."""
 import dataclasses
 
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from test_guard_helpers import make_guard, random_problem
 
 from rrtguard.control import formulation as F
-from test_guard_helpers import make_guard, random_problem
+from rrtguard.control import layout_cache as LC
 
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow])
 ARRAYS = ("col_lo", "col_hi", "row_lo", "row_hi", "values", "indices", "indptr", "c", "integer")
@@ -68,15 +69,16 @@ def test_zero_coefficient_is_dropped_per_step():
     orig = g._assemble
     g._assemble = lambda spec, step: captured.append((spec, step)) or orig(spec, step)
     g.solve(p["y"], p["eps_y"], p["x_ref"])
-    spec, step = next((s, st) for s, st in captured if s.n_slots)
-    t = F.CompactTemplate(spec, step, F.assemble(spec, step))
+    spec, step = next((s, st) for s, st in captured if st.stages[0].obs_lo.shape[0])
+    t = LC.CompactTemplate(F.assemble(spec, step), step)
     assert t.ok and _same(t.fill(step), _dropped(F.assemble(spec, step)))
-    obs_lo = step.obs_lo.copy()
-    obs_lo[0, 0] = step.big_hi[0]  # the big-M coefficient o_lo - big_hi of slot 0 is exactly 0
-    step0 = dataclasses.replace(step, obs_lo=obs_lo)
+    stage = step.stages[0]
+    obs_lo = stage.obs_lo.copy()
+    obs_lo[0, 0] = stage.big_hi[0]  # the big-M coefficient o_lo - big_hi of slot 0 is exactly 0
+    step0 = dataclasses.replace(step, stages=[dataclasses.replace(stage, obs_lo=obs_lo)])
     fresh = F.assemble(spec, step0)
     assert not fresh.values.all()
     f = t.fill(step0)
     assert f.values.all() and _same(f, _dropped(fresh))
-    t0 = F.CompactTemplate(spec, step0, fresh)  # a template built on such a step serves the others
+    t0 = LC.CompactTemplate(fresh, step0)  # a template built on such a step serves the others
     assert t0.ok and _same(t0.fill(step), _dropped(F.assemble(spec, step)))

@@ -1,10 +1,11 @@
 """The certified MILP safety guard (paper eq. (mip)) and its independent certificate.
 
 ``SafetyGuard`` (guard.py) builds and solves the MILP each step; ``certify`` (certificate.py) rechecks a
-control by plain interval propagation; formulation.py writes the MILP in solver-neutral sparse form;
+control by plain interval propagation; formulation.py declares each block of the MILP once (milp.py: the
+sparse form and its builder), layout_cache.py replays a known layout's step-dependent numbers;
 highs_backend.py / cvxpy_backend.py solve it.  No solver is imported until a guard is built.
 """
 from .certificate import Certificate, certify
-from .guard import GuardResult, SafetyGuard
+from .guard import GuardResult, GuardStatus, SafetyGuard
 
-__all__ = ["SafetyGuard", "GuardResult", "certify", "Certificate"]
+__all__ = ["SafetyGuard", "GuardResult", "GuardStatus", "certify", "Certificate"]

@@ -7,7 +7,6 @@ only writes parameter values.
 """
 from __future__ import annotations
 
-
 import numpy as np
 import scipy.sparse as sp
 

@@ -1,10 +1,11 @@
-"""The horizon-one MILP of the paper's eq. (mip) in solver-neutral sparse form (rows l <= A z <= h, bounds, integrality).
+"""The MILP of the paper's eq. (mip), one block at a time, in solver-neutral sparse form (``milp.MilpData``).
 
-One function, ``assemble(spec, step)``, writes the whole model for one guard step.  Its sparsity pattern
-depends only on the ``MilpSpec`` (network, encoding, number of obstacle slots), never on the step data,
-so a backend can build its problem once and change only numbers per step (cvxpy Parameters, or a
-fresh highspy model with the same layout).  Entries whose value depends on the step are flagged
-(``param``) so the cvxpy backend knows which coefficients must be Parameters.
+Each block (control clip, hidden layer, output box, obstacles, objective) declares its columns and rows
+once; a number that depends on the step is written as a function of the ``StepData`` (a ``milp.Slot``),
+everything else is a constant of the layout.  ``assemble(spec, step)`` evaluates the blocks for one step;
+the layout cache (``layout_cache``) replays their slots on later steps of the same layout.  The sparsity
+pattern depends only on the layout (spec, number of obstacle slots, and in ``compact`` form which
+neurons are stable), never on the other step data.
 
 Encodings (all give the same optimal value; only their size differs):
 
@@ -22,34 +23,43 @@ Encodings (all give the same optimal value; only their size differs):
   widening an upper bound only widens the output box (interval propagation is monotone), which can
   only worsen the objective (eq. mip_objective) and the constraints, so the optimum is unchanged; the
   MILP box may then be slack, which is why the guard reports the certificate's box.
+
+Horizon N (``spec.horizon``): one copy of the clip / layers / output / obstacle / objective blocks per
+predicted box B_1..B_N (``StepData.stages``); stage 0 takes the measured box as constants, stage i > 0
+the box variables of stage i - 1.  With N = 1 the model is exactly eq. (mip).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..model import ReluMLP
+from .milp import EQ, GE, LE, Builder, MilpData, ci, cs
 
-__all__ = ["ENCODINGS", "MilpSpec", "StepData", "MilpData", "assemble"]
+__all__ = ["ENCODINGS", "MilpSpec", "StageData", "StepData", "MilpData", "assemble"]
 
 ENCODINGS = ("fast", "tight", "paper")
-CLIP_CUTS = True  # the chord / exclusivity cuts on the control clip (per-step encodings); see assemble
+_ROW_PM = np.array([1.0, -1.0])
+_ROW_PP = np.array([1.0, 1.0])
 
 
 @dataclass
 class MilpSpec:
-    """Everything fixed at build time (the layout of the model)."""
+    """Everything fixed at build time (the layout of the model, up to the obstacle slots)."""
 
     model: ReluMLP
     u_lo: np.ndarray
     u_hi: np.ndarray
     eps_x: np.ndarray
     eps_u: np.ndarray
-    weights: np.ndarray
+    weights: np.ndarray          # per state dimension (eq. mip_objective)
     encoding: str
-    n_slots: int
-    compact: bool = False  # substitute stable neurons out (layout then depends on the step: highspy only)
+    compact: bool = False        # substitute stable neurons out (layout then depends on the step: highspy only)
+    fixed_pre: list | None = None  # ``paper``: the pre-bounds over X x U, [(L_i, H_i)] per hidden layer
+    horizon: int = 1
+    stage_weights: np.ndarray | None = None  # (horizon,) factor on ``weights`` per predicted box
+    u_weights: np.ndarray | None = None      # not None: the filter objective (distance of u_0 to u_nom)
 
     @property
     def n_x(self) -> int:
@@ -61,13 +71,11 @@ class MilpSpec:
 
 
 @dataclass
-class StepData:
-    """Per-step numbers: the measured state box, the reference, the neuron pre-bounds in force, the
-    box every next-state box must stay in (``big``: X shrunk by the solver margin, intersected with the
-    reachable box for the per-step encodings) and the obstacle slots (already grown by the margin)."""
+class StageData:
+    """Per-step numbers of one predicted box B_{i+1}: its reference, the neuron pre-bounds in force, the
+    box it must stay in (``big``: X shrunk by the solver margin, intersected with the reachable box for the
+    per-step encodings) and the obstacle slots (already grown by the margin)."""
 
-    a0x: np.ndarray
-    b0x: np.ndarray
     x_ref: np.ndarray
     pre: list            # [(L_i, H_i)] for each hidden layer
     big_lo: np.ndarray
@@ -80,128 +88,59 @@ class StepData:
 
 
 @dataclass
-class MilpData:
-    """min c.z  s.t.  row_lo <= A z <= row_hi, col_lo <= z <= col_hi, z_j integer for j in ``integer``."""
+class StepData:
+    """The measured state box [a0x, b0x], one ``StageData`` per predicted box, and for the filter the
+    nominal control."""
 
-    n_col: int
-    c: np.ndarray
-    col_lo: np.ndarray
-    col_hi: np.ndarray
-    integer: np.ndarray      # bool per column
-    indptr: np.ndarray       # CSR
-    indices: np.ndarray
-    values: np.ndarray
-    param: np.ndarray        # bool per nonzero: value depends on the step
-    row_lo: np.ndarray
-    row_hi: np.ndarray
-    sense: np.ndarray        # per row: 0 '=', 1 '<=', 2 '>='
-    cols: dict = field(default_factory=dict)   # named column index arrays (u, x_lo, x_hi, ...)
-    blocks: dict = field(default_factory=dict)  # tagged blocks of the builder (``CompactTemplate``)
-
-    @property
-    def n_row(self) -> int:
-        return self.row_lo.size
-
-    def n_free_binaries(self) -> int:
-        """Binaries the solver must branch on (integer columns not fixed by their bounds)."""
-        return int(np.count_nonzero(self.integer & (self.col_lo < self.col_hi)))
+    a0x: np.ndarray
+    b0x: np.ndarray
+    stages: list
+    u_nom: np.ndarray | None = None
 
 
-_EQ, _LE, _GE = 0, 1, 2
-_ROW_PM = np.array([1.0, -1.0])
-_ROW_PP = np.array([1.0, 1.0])
+# --- input box, eq. mip_input_u (Prop. 1): u~ clipped into U, widened by eps_u -------------------------
+def _clip_block(B: Builder, spec: MilpSpec):
+    """Columns u, a0u, b0u and the clip rows a0u = max(u_lo, u - eps), b0u = min(u_hi, u + eps)."""
+    paper = spec.encoding == "paper"
+    u_lo, u_hi, eps_u, n_u = spec.u_lo, spec.u_hi, spec.eps_u, spec.n_u
+    u = B.var(u_lo, u_hi)
+    a0u = B.var(u_lo, u_hi)
+    b0u = B.var(u_lo, u_hi)
+    M = np.maximum(eps_u, u_hi - u_lo - eps_u)
+    # with no actuator disturbance the clip is the identity: fix the binaries (per-step encodings)
+    d_hi = np.ones(n_u) if paper else (eps_u > 0).astype(float)
+    da = B.var(np.zeros(n_u), d_hi, integer=True)
+    db = B.var(np.zeros(n_u), d_hi, integer=True)
+    B.rows(ci(a0u, u), _ROW_PM, GE, -eps_u)                       # a0 >= u - eps
+    B.rows(ci(a0u, da), cs(1.0, M), LE, u_lo + M)                 # a0 <= u_lo + M(1 - da)
+    B.rows(ci(a0u, u, da), cs(1.0, -1.0, -M), LE, -eps_u)         # a0 <= u - eps + M da
+    B.rows(ci(b0u, u), _ROW_PM, LE, eps_u)                        # b0 <= u + eps
+    B.rows(ci(b0u, db), cs(1.0, -M), GE, u_hi - M)                # b0 >= u_hi - M(1 - db)
+    B.rows(ci(b0u, u, db), cs(1.0, -1.0, M), GE, eps_u)           # b0 >= u + eps - M db
+    if paper:
+        B.rows(ci(a0u, b0u), _ROW_PM, LE, 0.0)                    # a0 <= b0
+    else:
+        # valid cuts (they hold at every integer point, so the optimum is unchanged) that tighten the
+        # LP relaxation: max(u_lo, u - eps) is convex, so it lies below its chord over U, and
+        # min(u_hi, u + eps) above its chord; both clips at once need U narrower than 2 eps
+        w = u_hi - u_lo
+        j = np.flatnonzero(w > 0)
+        s_a = (w[j] - eps_u[j]) / w[j]
+        B.rows(ci(a0u[j], u[j]), cs(1.0, -s_a), LE, u_lo[j] - s_a * u_lo[j])
+        B.rows(ci(b0u[j], u[j]), cs(1.0, -s_a), GE, u_lo[j] + eps_u[j] - s_a * u_lo[j])
+        j2 = np.flatnonzero(w > 2 * eps_u)
+        B.rows(ci(da[j2], db[j2]), _ROW_PP, LE, 1.0)
+    return u, a0u, b0u
 
 
-def _cs(*cols):
-    """Column stack of 1-D arrays / scalars (np.c_ is ~10x slower for the many tiny blocks here)."""
-    n = next(np.size(c) for c in cols if np.ndim(c))
-    out = np.empty((n, len(cols)))
-    for k, c in enumerate(cols):
-        out[:, k] = c
-    return out
+# --- affine rows, eq. mip_struct_linear / mip_struct_out ------------------------------------------------
+def _affine_rows(B: Builder, W, bias, out_cols, lo_cols, hi_cols, const: bool, upper: bool) -> None:
+    """Rows out = W+ lo + W- hi + bias (``upper``: W+ hi + W- lo + bias).
 
-
-def _ci(*cols):
-    """Column stack of index arrays (np.stack costs more than the copies for these tiny blocks)."""
-    out = np.empty((cols[0].size, len(cols)), dtype=np.result_type(*cols))
-    for k, c in enumerate(cols):
-        out[:, k] = c
-    return out
-
-
-class _Builder:
-    def __init__(self):
-        self.n = 0
-        self.lo, self.hi, self.int_, self.sizes = [], [], [], []
-        self.r_cols, self.r_vals, self.r_par, self.r_m, self.r_k = [], [], [], [], []
-        self.rhs, self.sense = [], []  # per block: rhs (m,), sense (expanded per row in ``finish``)
-        self.n_rows = self.n_nz = 0
-        self.tags = {}  # tag -> column indices (var) or (first row, rows, entries per row, first entry) (rows)
-
-    def var(self, lo, hi, integer=False, tag=None) -> np.ndarray:
-        lo = np.asarray(lo, dtype=np.float64).reshape(-1)
-        hi = np.asarray(hi, dtype=np.float64).reshape(-1)
-        idx = np.arange(self.n, self.n + lo.size)
-        self.n += lo.size
-        self.lo.append(lo)
-        self.hi.append(hi)
-        self.int_.append(integer)
-        self.sizes.append(lo.size)
-        if tag is not None:
-            self.tags[tag] = idx
-        return idx
-
-    def rows(self, cols, vals, sense, rhs, param=None, tag=None):
-        """m rows of k entries each: sum_k vals[r, k] z[cols[r, k]] (sense) rhs[r]."""
-        m, k = cols.shape
-        if tag is not None:
-            self.tags[tag] = (self.n_rows, m, k, self.n_nz)
-        if m == 0:
-            return
-        self.n_rows += m
-        self.n_nz += m * k
-        vals = np.asarray(vals, dtype=np.float64)
-        if vals.shape != cols.shape:
-            v = np.empty(cols.shape)
-            v[...] = vals
-            vals = v
-        self.r_cols.append(cols.reshape(-1))
-        self.r_vals.append(vals.reshape(-1))
-        self.r_par.append(None if param is None else
-                          np.broadcast_to(np.asarray(param, bool), cols.shape).reshape(-1))
-        self.r_m.append(m)
-        self.r_k.append(k)
-        rhs = np.asarray(rhs, dtype=np.float64)
-        self.rhs.append(rhs if rhs.shape == (m,) else np.full(m, rhs))
-        self.sense.append(sense)
-
-    def finish(self, c, cols) -> MilpData:
-        cnt = np.repeat(np.array(self.r_k, dtype=np.int64), self.r_m)
-        sense = np.repeat(np.array(self.sense, dtype=np.int64), self.r_m)
-        rhs = np.concatenate(self.rhs)
-        param = np.zeros(self.n_nz, bool)
-        z = 0
-        for p, m, k in zip(self.r_par, self.r_m, self.r_k):
-            if p is not None:
-                param[z:z + m * k] = p
-            z += m * k
-        row_lo = np.where(sense == _LE, -np.inf, rhs)
-        row_hi = np.where(sense == _GE, np.inf, rhs)
-        indptr = np.zeros(cnt.size + 1, dtype=np.int64)
-        np.cumsum(cnt, out=indptr[1:])
-        return MilpData(n_col=self.n, c=c, col_lo=np.concatenate(self.lo), col_hi=np.concatenate(self.hi),
-                        integer=np.repeat(np.array(self.int_, dtype=bool), self.sizes), indptr=indptr,
-                        indices=np.concatenate(self.r_cols), values=np.concatenate(self.r_vals), param=param,
-                        row_lo=row_lo, row_hi=row_hi, sense=sense, cols=cols, blocks=self.tags)
-
-
-def _affine_rows(B: _Builder, W, bias, out_cols, lo_cols, hi_cols, const_lo, const_hi, upper: bool, tag=None):
-    """Rows out = W+ lo + W- hi + bias (``upper``: W+ hi + W- lo + bias), eq. mip_struct_linear / mip_struct_out.
-
-    The input vector's first entries may be constants (the measured state box, eq. mip_input_x): they
-    move to the right-hand side, which is why those rows have step-dependent rhs but a fixed pattern.
+    With ``const`` the input vector's first n_x entries are the measured state box (eq. mip_input_x):
+    constants that move to the right-hand side, a step-dependent rhs on a fixed pattern.
     """
-    n_const = const_lo.size
+    n_const = W.shape[1] - lo_cols.size
     Wc, Wv = W[:, :n_const], W[:, n_const:]
     pos = Wv >= 0
     m, nv = Wv.shape
@@ -214,361 +153,255 @@ def _affine_rows(B: _Builder, W, bias, out_cols, lo_cols, hi_cols, const_lo, con
     vals = np.empty((m, nv + 1))
     vals[:, 0] = 1.0
     np.negative(Wv, out=vals[:, 1:])
-    if not n_const:
-        const = np.zeros(m)
-    elif upper:
-        const = np.maximum(Wc, 0) @ const_hi + np.minimum(Wc, 0) @ const_lo
+    if not const:
+        B.rows(cols, vals, EQ, bias)
+        return
+    Wp, Wn = np.maximum(Wc, 0), np.minimum(Wc, 0)
+    if upper:
+        B.rows(cols, vals, EQ, lambda s: bias + (Wp @ s.b0x + Wn @ s.a0x))
     else:
-        const = np.maximum(Wc, 0) @ const_lo + np.minimum(Wc, 0) @ const_hi
-    B.rows(cols, vals, _EQ, bias + const, tag=tag)
+        B.rows(cols, vals, EQ, lambda s: bias + (Wp @ s.a0x + Wn @ s.b0x))
 
 
-def _compact_relu(B: _Builder, enc, W, bias, L, H, lo_cols, hi_cols, const_lo, const_hi, i=0):
-    """One hidden layer with stable neurons substituted out (the highspy backend's layout; it may change
-    per step): an inactive neuron (H <= 0) is the constant 0 and gets no variable; an active one (L >= 0)
-    is its own pre-activation interval (a = hat a, b = hat b); only unstable ones get ReLU rows and binaries
-    (eq. mip_struct_relu, two binaries in ``tight``, one in ``fast``)."""
+# --- hidden layers, eq. mip_struct_linear and mip_struct_relu (Prop. 2) ------------------------------
+def _pre_fn(stage: int, layer: int, side: int, idx=None, neg: bool = False):
+    """The step's pre-bound (side 0: L, 1: H) of a hidden layer of one stage, entries ``idx``, negated with
+    ``neg``, as a function of the step."""
+    if idx is None:
+        return (lambda s: -s.stages[stage].pre[layer][side]) if neg else (lambda s: s.stages[stage].pre[layer][side])
+    if neg:
+        return lambda s: -s.stages[stage].pre[layer][side][idx]
+    return lambda s: s.stages[stage].pre[layer][side][idx]
+
+
+def _pre_bounds(spec: MilpSpec, stage: int, layer: int):
+    """(L, H) of a hidden layer: constants for ``paper`` (over X x U), else functions of the step."""
+    if spec.fixed_pre is not None:
+        return spec.fixed_pre[layer]
+    return _pre_fn(stage, layer, 0), _pre_fn(stage, layer, 1)
+
+
+def _relu_layer(B: Builder, enc, W, bias, L, H, lo_cols, hi_cols, const):
+    """One hidden layer, every neuron kept (the fixed layout: paper, and the cvxpy backend).
+
+    L, H: arrays (paper) or functions of the step (per-step pre-bounds, whose stable neurons get binaries
+    fixed by their bounds)."""
     n = W.shape[0]
-    on, off = L >= 0, H <= 0
+    fixed = not callable(L)
+    if fixed:
+        relu_L, relu_H = np.maximum(L, 0), np.maximum(H, 0)
+    else:
+        relu_L, relu_H = (lambda s: np.maximum(L(s), 0)), (lambda s: np.maximum(H(s), 0))
+    ah = B.var(L, H)
+    bh = B.var(L, H)
+    _affine_rows(B, W, bias, ah, lo_cols, hi_cols, const, upper=False)
+    _affine_rows(B, W, bias, bh, lo_cols, hi_cols, const, upper=True)
+    a = B.var(relu_L, relu_H)
+    b = B.var(relu_L, relu_H)
+    B.rows(ci(a, ah), _ROW_PM, GE, 0.0)                     # a >= hat a
+    B.rows(ci(b, bh), _ROW_PM, GE, 0.0)                     # b >= hat b
+    if enc == "paper":
+        one = np.ones(n)
+        dmm = B.var(np.zeros(n), one, integer=True)
+        dmp = B.var(np.zeros(n), one, integer=True)
+        dpp = B.var(np.zeros(n), one, integer=True)
+        B.rows(ci(a, ah, dmm, dmp), cs(1.0, -1.0, L, L), LE, 0.0)   # a <= hat a - L(d-- + d-+)
+        B.rows(ci(a, dpp), cs(1.0, -H), LE, 0.0)                     # a <= H d++
+        B.rows(ci(b, bh, dmm), cs(1.0, -1.0, L), LE, 0.0)           # b <= hat b - L d--
+        B.rows(ci(b, dmp, dpp), cs(1.0, -H, -H), LE, 0.0)           # b <= H (d-+ + d++)
+        B.rows(ci(a, b), _ROW_PM, LE, 0.0)                          # a <= b
+        B.rows(ci(ah, bh), _ROW_PM, LE, 0.0)                        # hat a <= hat b
+        B.rows(ci(dmm, dmp, dpp), [1.0, 1.0, 1.0], EQ, 1.0)
+        return a, b
+    # stable neurons over the per-step input box: binaries fixed by their bounds (no branching)
+    if fixed:
+        raise ValueError(f"encoding {enc!r} takes per-step pre-bounds (functions of the step)")
+    d_lo, d_hi = (lambda s: L(s) >= 0), (lambda s: ~(H(s) <= 0))
+    nL, nH = (lambda s: -L(s)), (lambda s: -H(s))
+    dA = B.var(d_lo, d_hi, integer=True)                                # [hat a >= 0]
+    B.rows(ci(a, ah, dA), (1.0, -1.0, nL), LE, nL)                      # a <= hat a - L(1 - dA)
+    B.rows(ci(a, dA), (1.0, nH), LE, 0.0)                               # a <= H dA
+    if enc == "tight":
+        dB = B.var(d_lo, d_hi, integer=True)                            # [hat b >= 0]
+        B.rows(ci(b, bh, dB), (1.0, -1.0, nL), LE, nL)                  # b <= hat b - L(1 - dB)
+        B.rows(ci(b, dB), (1.0, nH), LE, 0.0)                           # b <= H dB
+        B.rows(ci(dA, dB), _ROW_PM, LE, 0.0)                            # hat a >= 0 implies hat b >= 0
+    return a, b
+
+
+def _compact_layer(B: Builder, enc, W, bias, stage, layer, lo_cols, hi_cols, const):
+    """One hidden layer with stable neurons substituted out (the highspy backend's layout; it depends on
+    which neurons are stable this step): an inactive neuron (H <= 0) is the constant 0 and gets no
+    variable; an active one (L >= 0) is its own pre-activation interval (a = hat a, b = hat b); only
+    unstable ones get ReLU rows and binaries (eq. mip_struct_relu, two binaries in ``tight``, one in
+    ``fast``).  Returns the columns of a, b per neuron (dead ones point at column 0) and the dead mask."""
+    L0, H0 = B.step.stages[stage].pre[layer]
+    n = W.shape[0]
+    on, off = L0 >= 0, H0 <= 0
     live = np.flatnonzero(~off)
-    ah = B.var(L[live], H[live], tag=("ah", i))
-    bh = B.var(L[live], H[live], tag=("bh", i))
-    _affine_rows(B, W[live], bias[live], ah, lo_cols, hi_cols, const_lo, const_hi, upper=False, tag=("aff_lo", i))
-    _affine_rows(B, W[live], bias[live], bh, lo_cols, hi_cols, const_lo, const_hi, upper=True, tag=("aff_hi", i))
-    a = np.zeros(n, dtype=np.int64)  # dead entries point at column 0 with weight 0 in the next layer
+    Ll, Hl = _pre_fn(stage, layer, 0, live), _pre_fn(stage, layer, 1, live)
+    ah = B.var(Ll, Hl)
+    bh = B.var(Ll, Hl)
+    _affine_rows(B, W[live], bias[live], ah, lo_cols, hi_cols, const, upper=False)
+    _affine_rows(B, W[live], bias[live], bh, lo_cols, hi_cols, const, upper=True)
+    a = np.zeros(n, dtype=np.int64)
     b = np.zeros(n, dtype=np.int64)
     act = on[live]
     a[live[act]], b[live[act]] = ah[act], bh[act]
-    un = ~act
-    if un.any():
-        Lu, Hu, ahu, bhu = L[live][un], H[live][un], ah[un], bh[un]
-        m = Lu.size
-        au = B.var(np.zeros(m), Hu, tag=("au", i))
-        bu = B.var(np.zeros(m), Hu, tag=("bu", i))
-        B.rows(_ci(au, ahu), _ROW_PM, _GE, 0.0)                          # a >= hat a
-        B.rows(_ci(bu, bhu), _ROW_PM, _GE, 0.0)                          # b >= hat b
-        dA = B.var(np.zeros(m), np.ones(m), integer=True)                # [hat a >= 0]
-        B.rows(_ci(au, ahu, dA), _cs(1.0, -1.0, -Lu), _LE, -Lu, tag=("hA", i))  # a <= hat a - L(1 - dA)
-        B.rows(_ci(au, dA), _cs(1.0, -Hu), _LE, 0.0, tag=("HdA", i))            # a <= H dA
+    un_l = ~act
+    if un_l.any():
+        un = live[un_l]
+        m = un.size
+        nL, nH = _pre_fn(stage, layer, 0, un, neg=True), _pre_fn(stage, layer, 1, un, neg=True)
+        Hu = _pre_fn(stage, layer, 1, un)
+        ahu, bhu = ah[un_l], bh[un_l]
+        au = B.var(np.zeros(m), Hu)
+        bu = B.var(np.zeros(m), Hu)
+        B.rows(ci(au, ahu), _ROW_PM, GE, 0.0)                          # a >= hat a
+        B.rows(ci(bu, bhu), _ROW_PM, GE, 0.0)                          # b >= hat b
+        dA = B.var(np.zeros(m), np.ones(m), integer=True)              # [hat a >= 0]
+        B.rows(ci(au, ahu, dA), (1.0, -1.0, nL), LE, nL)               # a <= hat a - L(1 - dA)
+        B.rows(ci(au, dA), (1.0, nH), LE, 0.0)                         # a <= H dA
         if enc == "tight":
-            dB = B.var(np.zeros(m), np.ones(m), integer=True)            # [hat b >= 0]
-            B.rows(_ci(bu, bhu, dB), _cs(1.0, -1.0, -Lu), _LE, -Lu, tag=("hB", i))
-            B.rows(_ci(bu, dB), _cs(1.0, -Hu), _LE, 0.0, tag=("HdB", i))
-            B.rows(_ci(dA, dB), _ROW_PM, _LE, 0.0)
-        a[live[un]], b[live[un]] = au, bu
+            dB = B.var(np.zeros(m), np.ones(m), integer=True)          # [hat b >= 0]
+            B.rows(ci(bu, bhu, dB), (1.0, -1.0, nL), LE, nL)           # b <= hat b - L(1 - dB)
+            B.rows(ci(bu, dB), (1.0, nH), LE, 0.0)                     # b <= H dB
+            B.rows(ci(dA, dB), _ROW_PM, LE, 0.0)                       # hat a >= 0 implies hat b >= 0
+        a[un], b[un] = au, bu
     return a, b, off
 
 
-def assemble(spec: MilpSpec, step: StepData) -> MilpData:
-    """The MILP of eq. (mip) for one step in the chosen encoding (see the module docstring)."""
+def _network(B: Builder, spec: MilpSpec, stage: int, lo_cols, hi_cols, const: bool):
+    """The hidden layers of one stage; returns the last layer's input columns and its weights (with the
+    inputs that are the constant 0 zeroed: those entries are dropped like every exact zero)."""
     enc = spec.encoding
-    paper = enc == "paper"
-    n_x, n_u = spec.n_x, spec.n_u
-    u_lo, u_hi, eps_u = spec.u_lo, spec.u_hi, spec.eps_u
-    B = _Builder()
-
-    # --- input box, eq. mip_input_x (constants) and mip_input_u (Prop. 1) -----------------------------
-    u = B.var(u_lo, u_hi)
-    a0u = B.var(u_lo, u_hi)
-    b0u = B.var(u_lo, u_hi)
-    M = np.maximum(eps_u, u_hi - u_lo - eps_u)
-    if paper:
-        da_lo = db_lo = np.zeros(n_u)
-        da_hi = db_hi = np.ones(n_u)
-    else:  # with no actuator disturbance the clip is the identity: fix the binaries
-        free = (eps_u > 0).astype(float)
-        da_lo = db_lo = np.zeros(n_u)
-        da_hi = db_hi = free
-    da = B.var(da_lo, da_hi, integer=True)
-    db = B.var(db_lo, db_hi, integer=True)
-    B.rows(_ci(a0u, u), _ROW_PM, _GE, -eps_u)                     # a0 >= u - eps
-    B.rows(_ci(a0u, da), _cs(1.0, M), _LE, u_lo + M)       # a0 <= u_lo + M(1 - da)
-    B.rows(_ci(a0u, u, da), _cs(1.0, -1.0, -M), _LE, -eps_u)  # a0 <= u - eps + M da
-    B.rows(_ci(b0u, u), _ROW_PM, _LE, eps_u)                      # b0 <= u + eps
-    B.rows(_ci(b0u, db), _cs(1.0, -M), _GE, u_hi - M)      # b0 >= u_hi - M(1 - db)
-    B.rows(_ci(b0u, u, db), _cs(1.0, -1.0, M), _GE, eps_u)    # b0 >= u + eps - M db
-    if paper:
-        B.rows(_ci(a0u, b0u), _ROW_PM, _LE, 0.0)                  # a0 <= b0
-    elif CLIP_CUTS:
-        # valid cuts (they hold at every integer point, so the optimum is unchanged) that tighten the
-        # LP relaxation: max(u_lo, u - eps) is convex, so it lies below its chord over U, and
-        # min(u_hi, u + eps) above its chord; both clips at once need U narrower than 2 eps
-        w = u_hi - u_lo
-        j = np.flatnonzero(w > 0)
-        s_a = (w[j] - eps_u[j]) / w[j]
-        B.rows(_ci(a0u[j], u[j]), _cs(1.0, -s_a), _LE, u_lo[j] - s_a * u_lo[j])
-        B.rows(_ci(b0u[j], u[j]), _cs(1.0, -s_a), _GE, u_lo[j] + eps_u[j] - s_a * u_lo[j])
-        j2 = np.flatnonzero(w > 2 * eps_u)
-        B.rows(_ci(da[j2], db[j2]), _ROW_PP, _LE, 1.0)
-
-    # --- hidden layers, eq. mip_struct_linear and mip_struct_relu (Prop. 2) ---------------------------
-    lo_cols, hi_cols = a0u, b0u
-    const_lo, const_hi = step.a0x, step.b0x
     layers = spec.model.layers
     dead = None  # compact: inputs of the current layer that are the constant 0 (inactive neurons)
-    for i, (W, bias) in enumerate(layers[:-1]):
-        L, H = step.pre[i]
-        n = W.shape[0]
+    for j, (W, bias) in enumerate(layers[:-1]):
         if dead is not None:
-            W = np.where(dead[None, :], 0.0, W)  # zero entries are dropped by the backend
-        if spec.compact and not paper:
-            lo_cols, hi_cols, dead = _compact_relu(B, enc, W, bias, L, H, lo_cols, hi_cols, const_lo, const_hi, i)
-            const_lo = const_hi = np.zeros(0)
-            continue
-        ah = B.var(L, H)
-        bh = B.var(L, H)
-        _affine_rows(B, W, bias, ah, lo_cols, hi_cols, const_lo, const_hi, upper=False)
-        _affine_rows(B, W, bias, bh, lo_cols, hi_cols, const_lo, const_hi, upper=True)
-        a = B.var(np.maximum(L, 0), np.maximum(H, 0))
-        b = B.var(np.maximum(L, 0), np.maximum(H, 0))
-        one = np.ones(n)
-        B.rows(_ci(a, ah), _ROW_PM, _GE, 0.0)                     # a >= hat a
-        B.rows(_ci(b, bh), _ROW_PM, _GE, 0.0)                     # b >= hat b
-        if paper:
-            dmm = B.var(np.zeros(n), one, integer=True)
-            dmp = B.var(np.zeros(n), one, integer=True)
-            dpp = B.var(np.zeros(n), one, integer=True)
-            B.rows(_ci(a, ah, dmm, dmp), _cs(1.0, -1.0, L, L), _LE, 0.0)   # a <= hat a - L(d-- + d-+)
-            B.rows(_ci(a, dpp), _cs(1.0, -H), _LE, 0.0)                     # a <= H d++
-            B.rows(_ci(b, bh, dmm), _cs(1.0, -1.0, L), _LE, 0.0)           # b <= hat b - L d--
-            B.rows(_ci(b, dmp, dpp), _cs(1.0, -H, -H), _LE, 0.0)           # b <= H (d-+ + d++)
-            B.rows(_ci(a, b), _ROW_PM, _LE, 0.0)                          # a <= b
-            B.rows(_ci(ah, bh), _ROW_PM, _LE, 0.0)                        # hat a <= hat b
-            B.rows(_ci(dmm, dmp, dpp), [1.0, 1.0, 1.0], _EQ, 1.0)
+            W = np.where(dead[None, :], 0.0, W)
+        if spec.compact and enc != "paper":
+            lo_cols, hi_cols, dead = _compact_layer(B, enc, W, bias, stage, j, lo_cols, hi_cols, const)
         else:
-            # stable neurons over the per-step input box: binaries fixed by their bounds (no branching)
-            on = L >= 0
-            off = H <= 0
-            d_lo = on.astype(float)
-            d_hi = (~off).astype(float)
-            dA = B.var(d_lo, d_hi, integer=True)                                # [hat a >= 0]
-            par = np.array([[False, False, True]])
-            B.rows(_ci(a, ah, dA), _cs(1.0, -1.0, -L), _LE, -L, par)        # a <= hat a - L(1 - dA)
-            B.rows(_ci(a, dA), _cs(1.0, -H), _LE, 0.0, par[:, 1:])          # a <= H dA
-            if enc == "tight":
-                dB = B.var(d_lo, d_hi, integer=True)                            # [hat b >= 0]
-                B.rows(_ci(b, bh, dB), _cs(1.0, -1.0, -L), _LE, -L, par)    # b <= hat b - L(1 - dB)
-                B.rows(_ci(b, dB), _cs(1.0, -H), _LE, 0.0, par[:, 1:])      # b <= H dB
-                B.rows(_ci(dA, dB), _ROW_PM, _LE, 0.0)                    # hat a >= 0 implies hat b >= 0
-        lo_cols, hi_cols = a, b
-        const_lo = const_hi = np.zeros(0)
-
-    # --- output box grown by eps_x inside X, eq. mip_struct_out and mip_actual_reachable (Prop. 3) -----
+            L, H = _pre_bounds(spec, stage, j)
+            lo_cols, hi_cols = _relu_layer(B, enc, W, bias, L, H, lo_cols, hi_cols, const)
+        const = False
     W, bias = layers[-1]
     if dead is not None:
         W = np.where(dead[None, :], 0.0, W)
-    x_lo = B.var(step.big_lo, step.big_hi, tag="x_lo")
-    x_hi = B.var(step.big_lo, step.big_hi, tag="x_hi")
-    _affine_rows(B, W, bias - spec.eps_x, x_lo, lo_cols, hi_cols, const_lo, const_hi, upper=False, tag="out_lo")
-    _affine_rows(B, W, bias + spec.eps_x, x_hi, lo_cols, hi_cols, const_lo, const_hi, upper=True, tag="out_hi")
+    return W, bias, lo_cols, hi_cols, const
 
-    # --- obstacles, eq. mip_out_unsafe: per slot and dimension d1 = "box below", d2 = "box above" -----
-    K = spec.n_slots
-    if K:
-        big_lo, big_hi = step.big_lo[None, :], step.big_hi[None, :]
-        act = step.active[:, None]
-        if paper:
-            d1_hi = d2_hi = np.broadcast_to(act, (K, n_x)).astype(float)
-        else:
-            d1_hi = (step.can_lo & act).astype(float)
-            d2_hi = (step.can_hi & act).astype(float)
-        d1 = B.var(np.zeros(K * n_x), d1_hi.reshape(-1), integer=True, tag="d1").reshape(K, n_x)
-        d2 = B.var(np.zeros(K * n_x), d2_hi.reshape(-1), integer=True, tag="d2").reshape(K, n_x)
-        d1f, d2f = d1.reshape(-1), d2.reshape(-1)
-        xl = np.broadcast_to(x_lo, (K, n_x)).reshape(-1)
-        xh = np.broadcast_to(x_hi, (K, n_x)).reshape(-1)
-        olo = step.obs_lo.reshape(-1)
-        ohi = step.obs_hi.reshape(-1)
-        blo = np.broadcast_to(big_lo, (K, n_x)).reshape(-1)
-        bhi = np.broadcast_to(big_hi, (K, n_x)).reshape(-1)
-        p = np.array([[False, True]])
-        # x_hi <= big_hi + (o_lo - big_hi) d1 ;  x_lo >= big_lo + (o_hi - big_lo) d2
-        B.rows(_ci(xh, d1f), _cs(1.0, -(olo - bhi)), _LE, bhi, p, tag="obs_hi")
-        B.rows(_ci(xl, d2f), _cs(1.0, -(ohi - blo)), _GE, blo, p, tag="obs_lo")
-        if paper:  # the printed form also pins the box against the obstacle when d = 0 (redundant)
-            B.rows(_ci(xh, d1f), _cs(1.0, olo - blo), _GE, olo, p)
-            B.rows(_ci(xl, d2f), _cs(1.0, ohi - bhi), _LE, ohi, p)
-        B.rows(_ci(d1f, d2f), _ROW_PP, _LE, 1.0)
-        B.rows(np.hstack([d1, d2]), 1.0, _GE, step.active.astype(float), tag="cover")
 
-    # --- objective, eq. mip_objective: lambda >= |x_lo - x_ref|, |x_hi - x_ref| ------------------------
-    lam_hi = np.maximum(np.abs(step.big_hi - step.x_ref), np.abs(step.big_lo - step.x_ref)) + 1.0
-    lam = B.var(np.zeros(n_x), lam_hi, tag="lam")
-    xr = step.x_ref
-    for q, xc in enumerate((x_lo, x_hi)):
-        B.rows(_ci(lam, xc), _ROW_PM, _GE, -xr, tag=("obj_m", q))
-        B.rows(_ci(lam, xc), _ROW_PP, _GE, xr, tag=("obj_p", q))
+# --- output box grown by eps_x inside X, eq. mip_struct_out and mip_actual_reachable (Prop. 3) ---------
+def _output_block(B: Builder, spec: MilpSpec, stage: int, W, bias, lo_cols, hi_cols, const):
+    def big_lo(s):
+        return s.stages[stage].big_lo
+
+    def big_hi(s):
+        return s.stages[stage].big_hi
+    x_lo = B.var(big_lo, big_hi)
+    x_hi = B.var(big_lo, big_hi)
+    _affine_rows(B, W, bias - spec.eps_x, x_lo, lo_cols, hi_cols, const, upper=False)
+    _affine_rows(B, W, bias + spec.eps_x, x_hi, lo_cols, hi_cols, const, upper=True)
+    return x_lo, x_hi
+
+
+# --- obstacles, eq. mip_out_unsafe: per slot and dimension d1 = "box below", d2 = "box above" -----------
+def _obstacle_block(B: Builder, spec: MilpSpec, stage: int, x_lo, x_hi) -> None:
+    st0 = B.step.stages[stage]
+    K, n_x = st0.obs_lo.shape
+    if not K:
+        return
+    paper = spec.encoding == "paper"
+
+    def g(s):
+        return s.stages[stage]
+
+    if paper:
+        def d1_hi(s):
+            return np.repeat(g(s).active.astype(float), n_x)
+
+        d2_hi = d1_hi
+    else:
+        def d1_hi(s):
+            return (g(s).can_lo & g(s).active[:, None]).astype(float).reshape(-1)
+
+        def d2_hi(s):
+            return (g(s).can_hi & g(s).active[:, None]).astype(float).reshape(-1)
+    d1 = B.var(np.zeros(K * n_x), d1_hi, integer=True).reshape(K, n_x)
+    d2 = B.var(np.zeros(K * n_x), d2_hi, integer=True).reshape(K, n_x)
+    d1f, d2f = d1.reshape(-1), d2.reshape(-1)
+    xl = np.broadcast_to(x_lo, (K, n_x)).reshape(-1)
+    xh = np.broadcast_to(x_hi, (K, n_x)).reshape(-1)
+    def olo(s):
+        return g(s).obs_lo.reshape(-1)
+
+    def ohi(s):
+        return g(s).obs_hi.reshape(-1)
+
+    def blo(s):
+        return np.broadcast_to(g(s).big_lo[None, :], (K, n_x)).reshape(-1)
+
+    def bhi(s):
+        return np.broadcast_to(g(s).big_hi[None, :], (K, n_x)).reshape(-1)
+    # x_hi <= big_hi + (o_lo - big_hi) d1 ;  x_lo >= big_lo + (o_hi - big_lo) d2
+    B.rows(ci(xh, d1f), (1.0, lambda s: -(olo(s) - bhi(s))), LE, bhi)
+    B.rows(ci(xl, d2f), (1.0, lambda s: -(ohi(s) - blo(s))), GE, blo)
+    if paper:  # the printed form also pins the box against the obstacle when d = 0 (redundant)
+        B.rows(ci(xh, d1f), (1.0, lambda s: olo(s) - blo(s)), GE, olo)
+        B.rows(ci(xl, d2f), (1.0, lambda s: ohi(s) - bhi(s)), LE, ohi)
+    B.rows(ci(d1f, d2f), _ROW_PP, LE, 1.0)
+    B.rows(np.hstack([d1, d2]), 1.0, GE, lambda s: g(s).active.astype(float))
+
+
+# --- objective, eq. mip_objective: lambda >= |x_lo - x_ref|, |x_hi - x_ref| ------------------------------
+def _objective_block(B: Builder, stage: int, x_lo, x_hi):
+    def g(s):
+        return s.stages[stage]
+
+    def lam_hi(s):
+        return np.maximum(np.abs(g(s).big_hi - g(s).x_ref), np.abs(g(s).big_lo - g(s).x_ref)) + 1.0
+    lam = B.var(np.zeros(x_lo.size), lam_hi)
+    for xc in (x_lo, x_hi):
+        B.rows(ci(lam, xc), _ROW_PM, GE, lambda s: -g(s).x_ref)
+        B.rows(ci(lam, xc), _ROW_PP, GE, lambda s: g(s).x_ref)
+    return lam
+
+
+def _filter_block(B: Builder, spec: MilpSpec, u):
+    """The filter's objective: t >= |u_0 - u_nom| (weighted by ``spec.u_weights`` in c)."""
+    def t_hi(s):
+        return np.maximum(np.abs(spec.u_hi - s.u_nom), np.abs(spec.u_lo - s.u_nom)) + 1.0
+    t = B.var(np.zeros(u.size), t_hi)
+    B.rows(ci(t, u), _ROW_PM, GE, lambda s: -s.u_nom)
+    B.rows(ci(t, u), _ROW_PP, GE, lambda s: s.u_nom)
+    return t
+
+
+def assemble(spec: MilpSpec, step: StepData) -> MilpData:
+    """The MILP of eq. (mip) (horizon ``spec.horizon``) for one step in the chosen encoding (module docstring)."""
+    if len(step.stages) != spec.horizon:
+        raise ValueError(f"assemble: step has {len(step.stages)} stages, the spec's horizon is {spec.horizon}")
+    B = Builder(step)
+    us, xls, xhs, lams = [], [], [], []
+    lo_x = hi_x = np.zeros(0, dtype=np.int64)  # stage 0: the state part of the input is constant
+    for i in range(spec.horizon):
+        u, a0u, b0u = _clip_block(B, spec)
+        W, bias, lo, hi, const = _network(B, spec, i, np.r_[lo_x, a0u], np.r_[hi_x, b0u], const=i == 0)
+        x_lo, x_hi = _output_block(B, spec, i, W, bias, lo, hi, const)
+        _obstacle_block(B, spec, i, x_lo, x_hi)
+        if spec.u_weights is None:
+            lams.append(_objective_block(B, i, x_lo, x_hi))
+        us.append(u)
+        xls.append(x_lo)
+        xhs.append(x_hi)
+        lo_x, hi_x = x_lo, x_hi
+    t = _filter_block(B, spec, us[0]) if spec.u_weights is not None else None
     c = np.zeros(B.n)
-    c[lam] = spec.weights
-    return B.finish(c, {"u": u, "x_lo": x_lo, "x_hi": x_hi, "lam": lam})
-
-
-# --- per-layout cache of the compact (highspy) model ----------------------------------------------------
-# The compact layout depends on the step only through which neurons are stable (inactive / active) and the
-# number of obstacle slots.  For a layout seen before, ``CompactTemplate.fill`` writes the step's numbers
-# into the stored structure instead of rebuilding it; the arrays it gives are bit for bit those of
-# ``assemble`` with exact zeros dropped (what the highspy backend passes), which the template checks on
-# the step it is built from.  A step-dependent coefficient that is exactly zero (an obstacle face on the
-# edge of the shrunk X) is dropped per step.
-
-
-def layout_key(spec: MilpSpec, step: StepData):
-    """The key of the compact layout of this step, or None when the layout is not cached (paper, fixed)."""
-    if not spec.compact or spec.encoding == "paper":
-        return None
-    key = [spec.encoding, CLIP_CUTS, spec.n_slots, spec.n_x]
-    for L, H in step.pre:
-        key.append((L >= 0).tobytes())
-        key.append((H <= 0).tobytes())
-    return tuple(key)
-
-
-def _fill_affine_rhs(rl, rh, Wp, Wn, b_lo, b_hi, s_lo, s_hi, step) -> None:
-    """Equality right-hand sides of an affine layer fed by the measured box's constant state part:
-    lower rows get b_lo + W+ a0x + W- b0x, upper rows b_hi + W+ b0x + W- a0x (eq. mip_struct_linear)."""
-    r = b_lo + (Wp @ step.a0x + Wn @ step.b0x)
-    rl[s_lo] = r
-    rh[s_lo] = r
-    r = b_hi + (Wp @ step.b0x + Wn @ step.a0x)
-    rl[s_hi] = r
-    rh[s_hi] = r
-
-
-class CompactTemplate:
-    """The structure of one compact layout and the positions of its step-dependent numbers."""
-
-    def __init__(self, spec: MilpSpec, step: StepData, d: MilpData):
-        blk = d.blocks
-        self.n_col, self.c, self.integer, self.sense, self.cols = d.n_col, d.c, d.integer, d.sense, d.cols
-        self.col_lo, self.col_hi, self.row_lo, self.row_hi = d.col_lo, d.col_hi, d.row_lo, d.row_hi
-        self.tight = spec.encoding == "tight"
-        self.ok = True
-
-        def rsl(tag):
-            r0, m, _, _ = blk[tag]
-            return slice(r0, r0 + m)
-
-        def vpos(tag, entry):  # step-dependent entries (positions in d.values)
-            r0, m, k, z0 = blk[tag]
-            return z0 + k * np.arange(m) + entry
-
-        def csl(tag):
-            idx = blk[tag]
-            return slice(int(idx[0]), int(idx[0]) + idx.size) if idx.size else slice(0, 0)
-
-        vp = []
-        self.layers = []
-        layers = spec.model.layers
-        for i, (L, H) in enumerate(step.pre):
-            live = np.flatnonzero(~(H <= 0))
-            on = (L >= 0)[live]
-            lay = {"live": live, "ah": csl(("ah", i)), "bh": csl(("bh", i)), "aff": None, "un": None}
-            if i == 0:  # the only layer whose inputs include the measured state (constants)
-                W, bias = layers[0]
-                Wc = W[live][:, :spec.n_x]
-                lay["aff"] = (np.maximum(Wc, 0), np.minimum(Wc, 0), bias[live], rsl(("aff_lo", i)),
-                              rsl(("aff_hi", i)))
-            if not on.all():
-                un = live[~on]
-                lay["un"] = (un, csl(("au", i)), csl(("bu", i)), rsl(("hA", i)),
-                             rsl(("hB", i)) if self.tight else None)
-                vp += [vpos(("hA", i), 2), vpos(("HdA", i), 1)]
-                if self.tight:
-                    vp += [vpos(("hB", i), 2), vpos(("HdB", i), 1)]
-            self.layers.append(lay)
-        self.out = None
-        if not step.pre:  # no hidden layer: the output rows carry the constants
-            W, bias = layers[-1]
-            Wc = W[:, :spec.n_x]
-            self.out = (np.maximum(Wc, 0), np.minimum(Wc, 0), bias - spec.eps_x, bias + spec.eps_x,
-                        rsl("out_lo"), rsl("out_hi"))
-        self.x_lo, self.x_hi, self.lam = csl("x_lo"), csl("x_hi"), csl("lam")
-        self.K = spec.n_slots
-        if self.K:
-            self.d1, self.d2 = csl("d1"), csl("d2")
-            self.obs_hi, self.obs_lo, self.cover = rsl("obs_hi"), rsl("obs_lo"), rsl("cover")
-            vp += [vpos("obs_hi", 1), vpos("obs_lo", 1)]
-        self.obj = [rsl(("obj_m", 0)), rsl(("obj_p", 0)), rsl(("obj_m", 1)), rsl(("obj_p", 1))]
-        vp = np.concatenate(vp) if vp else np.zeros(0, dtype=np.int64)
-        # exact zeros are dropped, except in step-dependent entries (``fill`` drops those per step)
-        keep = d.values != 0.0
-        keep[vp] = True
-        rows = np.repeat(np.arange(d.n_row), np.diff(d.indptr))[keep]
-        self.row_of, self.n_row = rows, d.n_row
-        self.indptr = np.zeros(d.n_row + 1, dtype=np.int64)
-        np.cumsum(np.bincount(rows, minlength=d.n_row), out=self.indptr[1:])
-        self.indices, self.param, self.values = d.indices[keep], d.param[keep], d.values[keep]
-        self.vpos = (np.cumsum(keep) - 1)[vp]  # their positions among the kept entries
-        # the template must reproduce the step it was built from exactly (zeros dropped, as in highspy)
-        f = self.fill(step)
-        keep = d.values != 0.0
-        counts = np.bincount(np.repeat(np.arange(d.n_row), np.diff(d.indptr))[keep], minlength=d.n_row)
-        indptr = np.zeros(d.n_row + 1, dtype=np.int64)
-        np.cumsum(counts, out=indptr[1:])
-        self.ok = all(a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes() for a, b in (
-            (f.col_lo, d.col_lo), (f.col_hi, d.col_hi), (f.row_lo, d.row_lo), (f.row_hi, d.row_hi),
-            (f.values, d.values[keep]), (f.indices, d.indices[keep]), (f.indptr, indptr)))
-
-    def fill(self, step: StepData) -> MilpData:
-        """This step's model in the stored layout, exact zeros dropped (as the highspy backend would)."""
-        cl, ch = self.col_lo.copy(), self.col_hi.copy()
-        rl, rh = self.row_lo.copy(), self.row_hi.copy()
-        dv = []
-        for lay, (L, H) in zip(self.layers, step.pre):
-            live = lay["live"]
-            Ll, Hl = L[live], H[live]
-            cl[lay["ah"]] = Ll
-            ch[lay["ah"]] = Hl
-            cl[lay["bh"]] = Ll
-            ch[lay["bh"]] = Hl
-            if lay["aff"] is not None:
-                Wp, Wn, b, s_lo, s_hi = lay["aff"]
-                _fill_affine_rhs(rl, rh, Wp, Wn, b, b, s_lo, s_hi, step)
-            if lay["un"] is not None:
-                un, s_au, s_bu, s_hA, s_hB = lay["un"]
-                nL, Hu = -L[un], H[un]
-                ch[s_au] = Hu
-                ch[s_bu] = Hu
-                rh[s_hA] = nL
-                dv += [nL, -Hu]
-                if s_hB is not None:
-                    rh[s_hB] = nL
-                    dv += [nL, -Hu]
-        if self.out is not None:
-            _fill_affine_rhs(rl, rh, *self.out, step)
-        big_lo, big_hi = step.big_lo, step.big_hi
-        for s in (self.x_lo, self.x_hi):
-            cl[s] = big_lo
-            ch[s] = big_hi
-        if self.K:
-            act = step.active[:, None]
-            ch[self.d1] = (step.can_lo & act).reshape(-1)
-            ch[self.d2] = (step.can_hi & act).reshape(-1)
-            bhi = np.broadcast_to(big_hi[None, :], step.obs_lo.shape).reshape(-1)
-            blo = np.broadcast_to(big_lo[None, :], step.obs_hi.shape).reshape(-1)
-            dv += [-(step.obs_lo.reshape(-1) - bhi), -(step.obs_hi.reshape(-1) - blo)]
-            rh[self.obs_hi] = bhi
-            rl[self.obs_lo] = blo
-            rl[self.cover] = step.active
-        xr = step.x_ref
-        ch[self.lam] = np.maximum(np.abs(big_hi - xr), np.abs(big_lo - xr)) + 1.0
-        m0, p0, m1, p1 = self.obj
-        nxr = -xr
-        rl[m0] = nxr
-        rl[p0] = xr
-        rl[m1] = nxr
-        rl[p1] = xr
-        vals, indptr, indices, param = self.values, self.indptr, self.indices, self.param
-        if dv:
-            dv = np.concatenate(dv)
-            vals = vals.copy()
-            vals[self.vpos] = dv
-            if not dv.all():  # a big-M coefficient that is exactly 0 this step: drop it
-                keep = np.ones(vals.size, bool)
-                keep[self.vpos[dv == 0.0]] = False
-                indptr = np.zeros(self.n_row + 1, dtype=np.int64)
-                np.cumsum(np.bincount(self.row_of[keep], minlength=self.n_row), out=indptr[1:])
-                vals, indices, param = vals[keep], indices[keep], param[keep]
-        return MilpData(n_col=self.n_col, c=self.c, col_lo=cl, col_hi=ch, integer=self.integer,
-                        indptr=indptr, indices=indices, values=vals, param=param,
-                        row_lo=rl, row_hi=rh, sense=self.sense, cols=self.cols)
+    if t is None:
+        sw = np.ones(spec.horizon) if spec.stage_weights is None else spec.stage_weights
+        for i, lam in enumerate(lams):
+            c[lam] = spec.weights * sw[i] if spec.horizon > 1 else spec.weights
+    else:
+        c[t] = spec.u_weights
+    return B.finish(c, {"u": np.stack(us), "x_lo": np.stack(xls), "x_hi": np.stack(xhs)})

@@ -18,40 +18,65 @@ from __future__ import annotations
 
 import math
 import time
+import traceback
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
 from ..boxes import Box, as_vector
 from ..model import ReluMLP
 from .certificate import Certificate, certify_arrays, stack_obstacles
-from .formulation import ENCODINGS, CompactTemplate, MilpSpec, StepData, assemble, layout_key
+from .formulation import ENCODINGS, MilpSpec, StageData, StepData, assemble
+from .layout_cache import LayoutCache
 
-__all__ = ["SafetyGuard", "GuardResult", "BACKENDS"]
+__all__ = ["SafetyGuard", "GuardResult", "GuardStatus", "BACKENDS"]
 
 BACKENDS = ("highs", "cvxpy")
-STATUSES = ("optimal", "infeasible", "uncertified", "error")
 _TOL = 1e-9          # HiGHS primal/MIP feasibility and integrality tolerance
 _STRTREE_MIN = 64    # below this many obstacles a vectorised scan beats the tree
-_MAX_LAYOUTS = 256   # compact layouts kept per guard (``CompactTemplate``)
+_MAX_LAYOUTS = 256   # compact layouts kept per guard (``layout_cache``)
 
 
-@dataclass
+class GuardStatus(StrEnum):
+    """The outcome of one guard step (a ``str, Enum``: ``status == "optimal"``, f-strings and JSON keep working)."""
+
+    OPTIMAL = "optimal"          # a certified control
+    INFEASIBLE = "infeasible"    # no admissible control keeps the box in X and off every obstacle
+    UNCERTIFIED = "uncertified"  # the MILP's control failed the independent certificate
+    ERROR = "error"              # solver or modelling trouble (time limit, exception); see the message
+
+
+@dataclass(frozen=True, kw_only=True)
 class GuardResult:
-    status: str                    # "optimal" | "infeasible" | "uncertified" | "error"
-    u: np.ndarray | None           # the certified control u~ (None unless optimal)
-    box: Box | None                # certified next-state box, recomputed by the certificate
-    milp_box: Box | None           # the box the MILP reports
-    objective: float               # weighted worst-case l1 distance of ``box`` to x_ref (eq. mip_objective)
-    n_binaries: int                # binaries HiGHS could branch on this step
-    build_ms: float                # one-off build time of the guard
-    solve_ms: float                # wall time of this solve call
-    overhead_ms: float             # everything but HiGHS: bounds, prefilter, modelling, certificate
-    solver_ms: float               # HiGHS
+    """One guard step's result (immutable; build by keyword)."""
+
+    status: GuardStatus
+    u: np.ndarray | None = None          # the certified control u~ (None unless optimal)
+    box: Box | None = None               # certified next-state box, recomputed by the certificate
+    milp_box: Box | None = None          # the box the MILP reports
+    objective: float = float("nan")      # weighted worst-case l1 distance of ``box`` to x_ref (eq. mip_objective)
+    n_binaries: int = 0                  # binaries HiGHS could branch on this step
+    build_ms: float = 0.0                # one-off build time of the guard
+    solve_ms: float = 0.0                # wall time of this solve call
+    overhead_ms: float = 0.0             # everything but HiGHS: bounds, prefilter, modelling, certificate
+    solver_ms: float = 0.0               # HiGHS
     message: str = ""
     milp_objective: float = float("nan")
-    n_obstacles: int = 0           # obstacles given to the MILP after the prefilter
+    n_obstacles: int = 0                 # obstacles given to the MILP after the prefilter
     certificate: Certificate | None = None
+
+    @property
+    def ok(self) -> bool:
+        """A certified control is available (status OPTIMAL)."""
+        return self.status is GuardStatus.OPTIMAL
+
+
+def _where(exc: BaseException) -> str:
+    """``Type: message (at file:line in function)`` of the innermost frame of an exception."""
+    tb = traceback.extract_tb(exc.__traceback__)
+    at = f" (at {tb[-1].filename}:{tb[-1].lineno} in {tb[-1].name})" if tb else ""
+    return f"{type(exc).__name__}: {exc}{at}"
 
 
 class SafetyGuard:
@@ -120,11 +145,12 @@ class SafetyGuard:
                                                      self._og_hi[:, 0], self._og_hi[:, 1]))
         n_obs = len(self.obstacles)
         self.n_slots = n_obs if not prefilter else (min(n_obs, 8) if n_slots is None else int(n_slots))
+        # highspy takes a fresh model each step, so it may drop stable neurons; cvxpy needs a fixed layout
+        self._spec = MilpSpec(model, control_box.lower, control_box.upper, self.eps_x, self.eps_u, self.weights,
+                              encoding, compact=backend == "highs",
+                              fixed_pre=self._global_pre if encoding == "paper" else None)
+        self._layouts = LayoutCache(_MAX_LAYOUTS)
         self._backend = None
-        self._spec = None
-        self._specs = {}     # (n_slots, compact) -> MilpSpec for the highspy backend's per-step slot count
-        self._layouts = {}   # layout key -> CompactTemplate
-        self.rebuilds = 0
         self._make_backend(self.n_slots)
         self.build_ms = (time.perf_counter() - t0) * 1e3
 
@@ -139,10 +165,8 @@ class SafetyGuard:
         return max(1e-6 * scale, 10 * _TOL * (1 + max(m_max, scale)) * (len(self.model.layers) + 1) * amp)
 
     def _make_backend(self, n_slots: int) -> None:
+        """The solver backend; for cvxpy a DPP problem on the fixed layout with ``n_slots`` obstacle slots."""
         self.n_slots = n_slots
-        # highspy takes a fresh model each step, so it may drop stable neurons; cvxpy needs a fixed layout
-        self._spec = MilpSpec(self.model, self.control_box.lower, self.control_box.upper, self.eps_x, self.eps_u,
-                              self.weights, self.encoding, n_slots, compact=self.backend_name == "highs")
         if self.backend_name == "highs":
             from .highs_backend import HighsBackend
 
@@ -175,7 +199,7 @@ class SafetyGuard:
             cb = self.model.interval_bounds(np.hstack([np.tile(a0x, (k, 1)), c_lo]),
                                             np.hstack([np.tile(b0x, (k, 1)), c_hi]), outward=True)
             pre = [(np.maximum(lo, cl.min(axis=0)), np.minimum(hi, ch.max(axis=0)))
-                   for (lo, hi), (cl, ch) in zip(pre, cb.pre)]
+                   for (lo, hi), (cl, ch) in zip(pre, cb.pre, strict=True)]
         lo, hi = pre[-1]
         return pre[:-1], np.nextafter(lo - self.eps_x, -np.inf), np.nextafter(hi + self.eps_x, np.inf)
 
@@ -208,13 +232,10 @@ class SafetyGuard:
         meet = np.all((self._og_lo[idx] <= r_hi) & (self._og_hi[idx] >= r_lo), axis=1)
         return idx[meet]
 
-    def _step_data(self, a0x, b0x, x_ref, cand, n_slots, pre=None, r=None) -> StepData:
-        if pre is None:
-            pre, r_lo, r_hi = self._reachable(a0x, b0x)
-        else:
-            r_lo, r_hi = r
+    def _stage_data(self, x_ref, cand, n_slots, pre, r_lo, r_hi) -> StageData:
+        """One predicted box's numbers: pre-bounds, the box it must stay in, ``n_slots`` obstacle slots
+        holding the candidate obstacles ``cand`` (the rest inactive)."""
         if self.encoding == "paper":
-            pre = self._global_pre
             big_lo, big_hi = self._xs_lo, self._xs_hi
         else:
             big_lo, big_hi = np.maximum(self._xs_lo, r_lo), np.minimum(self._xs_hi, r_hi)
@@ -226,42 +247,52 @@ class SafetyGuard:
         obs_lo[:k] = self._og_lo[cand]
         obs_hi[:k] = self._og_hi[cand]
         active[:k] = True
-        return StepData(a0x=a0x, b0x=b0x, x_ref=np.asarray(x_ref, float), pre=pre, big_lo=big_lo, big_hi=big_hi,
-                        obs_lo=obs_lo, obs_hi=obs_hi, active=active,
-                        can_lo=obs_lo >= big_lo, can_hi=obs_hi <= big_hi)
+        return StageData(x_ref=np.asarray(x_ref, float), pre=pre, big_lo=big_lo, big_hi=big_hi, obs_lo=obs_lo,
+                         obs_hi=obs_hi, active=active, can_lo=obs_lo >= big_lo, can_hi=obs_hi <= big_hi)
 
-    def _slot_spec(self, n_slots: int) -> MilpSpec:
-        key = (n_slots, self._spec.compact)
-        spec = self._specs.get(key)
-        if spec is None:
-            spec = self._specs[key] = MilpSpec(self.model, self.control_box.lower, self.control_box.upper,
-                                               self.eps_x, self.eps_u, self.weights, self.encoding, n_slots,
-                                               self._spec.compact)
-        return spec
-
-    def _assemble(self, spec: MilpSpec, step: StepData):
-        """``assemble``, or for a compact layout seen before its stored template filled with this step's
-        numbers (the same arrays the highspy backend would pass; see ``formulation.CompactTemplate``)."""
-        key = layout_key(spec, step)
-        if key is None:
-            return assemble(spec, step)
-        t = self._layouts.get(key)
-        if t is not None:
-            return t.fill(step)
-        d = assemble(spec, step)
-        t = CompactTemplate(spec, step, d)
-        if t.ok:
-            if len(self._layouts) >= _MAX_LAYOUTS:
-                self._layouts.clear()
-            self._layouts[key] = t
-        return d
+    def _step_data(self, a0x, b0x, x_ref, cand, n_slots, pre=None, r=None) -> StepData:
+        if pre is None:
+            pre, r_lo, r_hi = self._reachable(a0x, b0x)
+        else:
+            r_lo, r_hi = r
+        return StepData(a0x=a0x, b0x=b0x, stages=[self._stage_data(x_ref, cand, n_slots, pre, r_lo, r_hi)])
 
     def _fail(self, status, msg, t0, n_bin=0, solver_ms=0.0, n_obs=0, milp_box=None, milp_obj=float("nan"),
               cert=None) -> GuardResult:
         total = (time.perf_counter() - t0) * 1e3
         # no box for a failed step (a rejected box is not certified; it stays in ``certificate``)
-        return GuardResult(status, None, None, milp_box, float("nan"), n_bin,
-                           self.build_ms, total, total - solver_ms, solver_ms, msg, milp_obj, n_obs, cert)
+        return GuardResult(status=GuardStatus(status), milp_box=milp_box, n_binaries=n_bin, build_ms=self.build_ms,
+                           solve_ms=total, overhead_ms=total - solver_ms, solver_ms=solver_ms, message=msg,
+                           milp_objective=milp_obj, n_obstacles=n_obs, certificate=cert)
+
+    def _measured_box(self, yv, ey):
+        """[max(x_lo, y - eps_y), min(x_hi, y + eps_y)] rounded outward (eq. mip_input_x), or an error message."""
+        X = self.state_box
+        a0x = np.maximum(X.lower, np.nextafter(yv - ey, -np.inf))
+        b0x = np.minimum(X.upper, np.nextafter(yv + ey, np.inf))
+        if np.any(a0x > b0x):
+            j = int(np.argmax(a0x > b0x))
+            return None, (f"the measured box [y - eps_y, y + eps_y] misses X in dimension {j} "
+                          f"(y[{j}] = {yv[j]}, eps_y[{j}] = {ey[j]})")
+        return (a0x, b0x), ""
+
+    def _build_step(self, a0x, b0x, xr):
+        """The step's data (reachable boxes, prefiltered obstacles), or None if every reachable box leaves X."""
+        pre, r_lo, r_hi = self._reachable(a0x, b0x)
+        if self.encoding != "paper" and np.any(np.maximum(self._xs_lo, r_lo) > np.minimum(self._xs_hi, r_hi)):
+            return None, 0
+        cand = self._candidates(r_lo, r_hi)
+        if self.backend_name == "cvxpy":
+            if cand.size > self.n_slots:  # grow the fixed-size problem and rebuild it once
+                self._make_backend(max(2 * self.n_slots, cand.size))
+            n_slots = self.n_slots
+        else:
+            n_slots = cand.size  # highspy takes a fresh model each step: no empty slots needed
+        return self._step_data(a0x, b0x, xr, cand, n_slots, pre, (r_lo, r_hi)), int(cand.size)
+
+    def _assemble(self, spec: MilpSpec, step: StepData):
+        """``assemble``, through the per-layout cache for the compact (highspy) layout (``layout_cache``)."""
+        return self._layouts.assemble(spec, step)
 
     def solve(self, y, eps_y, x_ref) -> GuardResult:
         """One guard step; bad input raises ValueError, solver trouble gives status "error" (never raises)."""
@@ -269,47 +300,39 @@ class SafetyGuard:
         yv = as_vector(y, "guard.solve: y (measurement)", self.n_x)
         ey = as_vector(eps_y, "guard.solve: eps_y", self.n_x, nonneg=True)
         xr = as_vector(x_ref, "guard.solve: x_ref", self.n_x)
-        X = self.state_box
-        a0x = np.maximum(X.lower, np.nextafter(yv - ey, -np.inf))
-        b0x = np.minimum(X.upper, np.nextafter(yv + ey, np.inf))
-        if np.any(a0x > b0x):
-            j = int(np.argmax(a0x > b0x))
-            return self._fail("infeasible", f"the measured box [y - eps_y, y + eps_y] misses X in dimension {j} "
-                                            f"(y[{j}] = {yv[j]}, eps_y[{j}] = {ey[j]})", t0)
+        meas, msg = self._measured_box(yv, ey)
+        if meas is None:
+            return self._fail("infeasible", msg, t0)
         try:
-            pre, r_lo, r_hi = self._reachable(a0x, b0x)
-            if self.encoding != "paper" and np.any(np.maximum(self._xs_lo, r_lo) > np.minimum(self._xs_hi, r_hi)):
+            step, n_obs = self._build_step(*meas, xr)
+            if step is None:
                 return self._fail("infeasible", "every reachable next-state box leaves X", t0)
-            cand = self._candidates(r_lo, r_hi)
-            if self.backend_name == "cvxpy":
-                if cand.size > self.n_slots:  # grow the fixed-size problem and rebuild it once
-                    self.rebuilds += 1
-                    self._make_backend(max(2 * self.n_slots, cand.size))
-                n_slots = self.n_slots
-            else:
-                n_slots = cand.size  # highspy takes a fresh model each step: no empty slots needed
-            step = self._step_data(a0x, b0x, xr, cand, n_slots, pre, (r_lo, r_hi))
-            spec = self._spec if n_slots == self._spec.n_slots else self._slot_spec(n_slots)
-            data = self._assemble(spec, step)
+            data = self._assemble(self._spec, step)
             n_bin = data.n_free_binaries()
             out = self._backend.solve(data)
         except Exception as exc:  # never raise mid-run on solver or modelling trouble
-            return self._fail("error", f"{type(exc).__name__}: {exc}", t0)
+            return self._fail("error", f"guard MILP failed: {_where(exc)}", t0)
         if out.status != "optimal":
-            return self._fail(out.status, out.message, t0, n_bin, out.solver_ms, cand.size)
+            return self._fail(out.status, out.message, t0, n_bin, out.solver_ms, n_obs)
         z = out.z
         if z is None or not np.all(np.isfinite(z)):
-            return self._fail("error", "HiGHS returned a non-finite solution", t0, n_bin, out.solver_ms, cand.size)
-        lo, hi = z[data.cols["x_lo"]], z[data.cols["x_hi"]]
+            return self._fail("error", "HiGHS returned a non-finite solution", t0, n_bin, out.solver_ms, n_obs)
+        return self._certified(t0, z, data, out, yv, ey, xr, n_bin, n_obs)
+
+    def _certified(self, t0, z, data, out, yv, ey, xr, n_bin, n_obs) -> GuardResult:
+        """The certificate on the MILP's control (clipped into U); only a passing control is returned."""
+        lo, hi = z[data.cols["x_lo"][0]], z[data.cols["x_hi"][0]]
         milp_box = Box(np.minimum(lo, hi), np.maximum(lo, hi))
-        u = self.control_box.clip_point(z[data.cols["u"]])
-        cert = certify_arrays(self.model, X, self.control_box, self.eps_x, self.eps_u, self.obs_lo, self.obs_hi,
-                              yv, ey, u, self.cert_margin)
+        u = self.control_box.clip_point(z[data.cols["u"][0]])
+        cert = certify_arrays(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u, self.obs_lo,
+                              self.obs_hi, yv, ey, u, self.cert_margin)
         if not cert.ok:
             return self._fail("uncertified", f"certificate rejected the MILP's control: {cert.reason}", t0, n_bin,
-                              out.solver_ms, cand.size, milp_box, out.objective, cert)
+                              out.solver_ms, n_obs, milp_box, out.objective, cert)
         box = cert.box
         obj = float(np.dot(self.weights, np.maximum(np.abs(box.lower - xr), np.abs(box.upper - xr))))
         total = (time.perf_counter() - t0) * 1e3
-        return GuardResult("optimal", u, box, milp_box, obj, n_bin, self.build_ms, total, total - out.solver_ms,
-                           out.solver_ms, "", out.objective, int(cand.size), cert)
+        return GuardResult(status=GuardStatus.OPTIMAL, u=u, box=box, milp_box=milp_box, objective=obj,
+                           n_binaries=n_bin, build_ms=self.build_ms, solve_ms=total,
+                           overhead_ms=total - out.solver_ms, solver_ms=out.solver_ms,
+                           milp_objective=out.objective, n_obstacles=n_obs, certificate=cert)

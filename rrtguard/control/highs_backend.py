@@ -10,6 +10,8 @@ import time
 
 import numpy as np
 
+from .milp import drop_entries
+
 __all__ = ["HighsBackend", "SolveOutcome", "highs_options"]
 
 
@@ -92,15 +94,8 @@ class HighsBackend:
     def solve(self, d) -> SolveOutcome:
         hp = self._hp
         h = self.h
-        keep = d.values != 0.0
-        if keep.all():
-            indptr, indices, values = d.indptr, d.indices, d.values
-        else:
-            rows = np.repeat(np.arange(d.n_row), np.diff(d.indptr))
-            counts = np.bincount(rows[keep], minlength=d.n_row)
-            indptr = np.zeros(d.n_row + 1, dtype=np.int64)
-            np.cumsum(counts, out=indptr[1:])
-            indices, values = d.indices[keep], d.values[keep]
+        d = drop_entries(d)
+        indptr, indices, values = d.indptr, d.indices, d.values
         integrality = d.integer.astype(np.int32)
         args = (int(d.n_col), int(d.n_row), int(values.size), 2, 1, 0.0, d.c, d.col_lo, d.col_hi, d.row_lo,
                 d.row_hi, indptr[:-1].astype(np.int32), indices.astype(np.int32), values)
