@@ -7,7 +7,7 @@ STAMP   := $(VENV)/.installed
 # torch first and pinned: the CPU wheel on local disk; anything else pulls a multi-GB CUDA build
 TORCH   := torch==2.13.0
 
-.PHONY: setup demo car-demo test bench clean
+.PHONY: setup demo car-demo test lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -26,6 +26,9 @@ car-demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/guard_speed.py

@@ -57,12 +57,11 @@ class StepRecord:
     guard_ms: float
     n_binaries: int
     polygon: list | None = None     # the localization polygon P_xy, when the sensor gives one
+    pred_lower: list | None = None  # the horizon's predicted boxes B_1 .. B_N (N x n_x), horizon > 1 only
+    pred_upper: list | None = None
 
     def to_json(self) -> dict:
-        d = asdict(self)
-        if d["polygon"] is None:
-            del d["polygon"]
-        return d
+        return {k: v for k, v in asdict(self).items() if v is not None}
 
 
 @dataclass(kw_only=True)
@@ -116,7 +115,7 @@ def _guarded_control(platform: Platform, guard, meas, x_ref, res: TrackResult, o
 
     sc = platform.scenario
     t0 = time.perf_counter()
-    sol = guard.solve(meas.y, meas.eps_y, x_ref)
+    sol = guard.solve(meas.y, meas.eps_y, x_ref if len(x_ref) > 1 else x_ref[0])
     res.guard_ms.append((time.perf_counter() - t0) * 1e3)
     if sol.status == "error":
         return sol, (RunStatus.ERROR, f"the guard failed: {sol.message}")
@@ -145,11 +144,15 @@ def _move(platform: Platform, x, sol, rng, draw, adversary):
 
 def _record(k, x, meas, x_ref, u_cmd, u_applied, box: Box, x_next, sol, guard_ms) -> StepRecord:
     poly = meas.info.get("polygon")
-    return StepRecord(k=k, x=x.tolist(), y=meas.y.tolist(), eps_y=meas.eps_y.tolist(), x_ref=x_ref.tolist(),
+    pred = getattr(sol, "pred_boxes", None)
+    many = pred is not None and len(pred) > 1
+    return StepRecord(k=k, x=x.tolist(), y=meas.y.tolist(), eps_y=meas.eps_y.tolist(), x_ref=x_ref[0].tolist(),
                       u_cmd=u_cmd.tolist(), u_applied=u_applied.tolist(), box_lower=box.lower.tolist(),
                       box_upper=box.upper.tolist(), x_next=x_next.tolist(), objective=float(sol.objective),
                       guard_ms=guard_ms, n_binaries=int(sol.n_binaries),
-                      polygon=None if poly is None else [list(p) for p in poly.exterior.coords])
+                      polygon=None if poly is None else [list(p) for p in poly.exterior.coords],
+                      pred_lower=[b.lower.tolist() for b in pred] if many else None,
+                      pred_upper=[b.upper.tolist() for b in pred] if many else None)
 
 
 def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturbance: str = "uniform",
@@ -175,8 +178,9 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
     x = np.asarray(sc.start, float).copy()
     prior: Box | None = None
     res = TrackResult(min_clearance=platform.clearance(x))
+    horizon = int(getattr(guard, "horizon", 1))
     for k in range(max_steps):
-        x_ref = platform.target(waypoints, prior)
+        x_ref = platform.targets(waypoints, prior, horizon)
         if adversary is not None:
             adversary.begin_step(x)   # the adversary knows the true state (rrtguard.adversary)
         for _ in range(retries + 1):
@@ -207,7 +211,7 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
             break
         if not waypoints:
             # every waypoint popped but the goal itself not yet reached: aim at the goal position
-            waypoints.append(platform.goal_waypoint(x_ref))
+            waypoints.append(platform.goal_waypoint(x_ref[0]))
     else:
         res.message = f"step limit {max_steps} reached with {len(waypoints)} waypoints left"
     if res.records:

@@ -197,15 +197,18 @@ class Platform:
                 continue
             break
 
-    def target(self, waypoints: list, prior: Box | None) -> np.ndarray:
-        """The waypoint the guard aims at this step (``WaypointPolicy.target_distance``)."""
-        if self.policy.target_distance <= 0 or prior is None:
-            return waypoints[0]
-        c = self.plane_point(prior.center)
-        for w in waypoints:
-            if np.hypot(*(self.plane_point(w) - c)) >= self.policy.target_distance:
-                return w
-        return waypoints[-1]
+    def targets(self, waypoints: list, prior: Box | None, horizon: int = 1) -> np.ndarray:
+        """The waypoints the guard aims at this step, one per horizon step, shape (horizon, n_x): the first
+        at least ``WaypointPolicy.target_distance`` ahead of the last box's centre (l2, in the plane; 0 or no
+        box yet: the current waypoint), then the ones after it (the reference has one waypoint per model step),
+        the last repeated past the end."""
+        j = 0
+        if self.policy.target_distance > 0 and prior is not None:
+            c = self.plane_point(prior.center)
+            far = [i for i, w in enumerate(waypoints) if np.hypot(*(self.plane_point(w) - c)) >= self.policy.target_distance]
+            j = far[0] if far else len(waypoints) - 1
+        idx = np.minimum(np.arange(j, j + horizon), len(waypoints) - 1)
+        return np.stack([waypoints[i] for i in idx])
 
     def goal_reached(self, box: Box) -> bool:
         """The goal lies within ``goal_tolerance`` (l1) of the certified box's plane projection."""
