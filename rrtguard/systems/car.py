@@ -128,6 +128,24 @@ class CarPlatform(Platform):
     def outline(self, x) -> np.ndarray:
         return self.body.world_outline(x)
 
+    def targets(self, waypoints, prior, horizon: int = 1) -> np.ndarray:
+        """Pure pursuit: the waypoints ahead (``Platform.targets``) with their heading replaced by the bearing
+        from the last certified box's centre to them.  One step of the car moves its position along its
+        *current* heading; steering changes only the next heading, so a target heading copied from the path
+        would let the guard match the path's direction and never close a lateral offset."""
+        T = super().targets(waypoints, prior, horizon)
+        if prior is None:
+            return T
+        c = prior.center
+        d = T[:, :2] - c[:2]
+        far = np.hypot(d[:, 0], d[:, 1]) > 1e-9
+        bearing = np.arctan2(d[:, 1], d[:, 0])
+        # unwrap next to the waypoint's own heading (X's heading range is not periodic)
+        bearing = T[:, 2] + (bearing - T[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        T[:, 2] = np.where(far, np.clip(bearing, self.scenario.state_box.lower[2], self.scenario.state_box.upper[2]),
+                           T[:, 2])
+        return T
+
     def passed(self, waypoint, box) -> bool:
         """Behind the certified box's centre along its heading (both known to the controller, not the true state)."""
         c = box.center
