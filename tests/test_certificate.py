@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from test_guard_helpers import make_guard, random_problem, sample_next_states
 
 from rrtguard import Box
 from rrtguard.control.certificate import certify
 from rrtguard.model import ReluMLP, robot_net
-from test_guard_helpers import make_guard, random_problem, sample_next_states
 
 X = Box([-1, -1], [10, 10])
 U = Box([-0.25, -0.25], [0.25, 0.25])
@@ -80,3 +80,23 @@ def test_certificate_box_contains_samples_and_matches_guard(seed, hidden):
         c2 = certify(p["model"], p["X"], p["U"], p["eps_x"], p["eps_u"], p["obstacles"], p["y"], p["eps_y"], r.u,
                      margin=g.cert_margin)
         assert c2.ok and c2.box == r.box
+
+
+def test_certify_horizon_chains_boxes():
+    """B_1 as ``certify``; B_{i+1} from the certified B_i at the next control; stops at the first failure."""
+    from rrtguard.control.certificate import certify_box, certify_horizon
+
+    obs = [Box([2, 2], [3, 3])]
+    lo, hi = np.zeros((1, 2)) + 2, np.zeros((1, 2)) + 3
+    us = np.array([[0.25, 0.0], [0.25, 0.0], [0.25, 0.25]])
+    certs = certify_horizon(robot_net(), X, U, np.array(E), np.array(E), lo, hi, np.ones(2), np.array(E), us, 1e-9)
+    first = certify(robot_net(), X, U, E, E, obs, [1, 1], E, us[0])
+    assert len(certs) == 3 and all(c.ok for c in certs) and certs[0] == first
+    b = certs[1].box  # B_2 = B_1 + [0.2, 0.25] x [-0.05, 0.05] +- eps_x, B_3 likewise at (0.25, 0.25)
+    assert b.allclose(Box([1.25, 0.75], [1.65, 1.25]), atol=1e-9)
+    again = certify_box(robot_net(), X, U, np.array(E), np.array(E), lo, hi, b.lower, b.upper, us[2], 1e-9)
+    assert again == certs[2] and certs[2].box.allclose(Box([1.40, 0.90], [1.95, 1.55]), atol=1e-9)
+    # an obstacle on B_2 only: the chain stops there, with B_2's certificate last
+    lo2, hi2 = np.array([[1.5, 0.0]]), np.array([[1.6, 2.0]])
+    certs = certify_horizon(robot_net(), X, U, np.array(E), np.array(E), lo2, hi2, np.ones(2), np.array(E), us, 1e-9)
+    assert len(certs) == 2 and certs[0].ok and not certs[1].ok and "obstacle" in certs[1].reason

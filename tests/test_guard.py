@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_guard_helpers import make_guard, random_problem, sample_next_states
+from test_guard_helpers import make_guard, random_problem, sample_next_states, sample_trajectories
 
 from rrtguard import Box, SafetyGuard
 from rrtguard.control import GuardResult, GuardStatus
+from rrtguard.control import highs_backend as HB
 from rrtguard.model import robot_net
 
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -51,8 +52,9 @@ def test_random_nets_sound_and_exact(seed, n_x, hidden, n_obs):
         assert max(objs) - min(objs) < 1e-6, objs
 
 
-def _grid_best(p, g, n=81):
-    """Brute force: plain interval propagation at each u~ of an n x n grid over U; best safe objective."""
+def _grid_safe(p, g, n=81):
+    """Brute force: plain interval propagation at each u~ of an n x n grid over U: the grid, which of its
+    controls are safe (against X shrunk and obstacles grown by the solver margin), and their objectives."""
     U, X = p["U"], p["X"]
     u1, u2 = np.meshgrid(np.linspace(U.lower[0], U.upper[0], n), np.linspace(U.lower[1], U.upper[1], n))
     us = np.c_[u1.ravel(), u2.ravel()]
@@ -68,6 +70,12 @@ def _grid_best(p, g, n=81):
         sep = np.maximum(o.lower - m - bhi, blo - (o.upper + m)).max(axis=1)
         safe &= sep > 0
     obj = (np.maximum(np.abs(blo - p["x_ref"]), np.abs(bhi - p["x_ref"])) * g.weights).sum(axis=1)
+    return us, safe, obj
+
+
+def _grid_best(p, g, n=81):
+    """The best safe objective on the grid (None if no grid control is safe) and the number of safe ones."""
+    _, safe, obj = _grid_safe(p, g, n)
     return (obj[safe].min() if safe.any() else None), safe.sum()
 
 
@@ -209,7 +217,7 @@ def test_spatial_index_prefilter_matches_all_obstacles():
     p["obstacles"] = [Box(np.maximum(q - 0.05, -3), np.minimum(q + 0.05, 3)) for q in c]
     g_tree = make_guard(p)            # >= 64 obstacles: STRtree prefilter
     g_all = make_guard(p, prefilter=False)
-    assert g_tree._tree is not None
+    assert g_tree._reach.tree is not None
     for y in rng.uniform(-2.5, 2.5, size=(5, 2)):
         a = g_tree.solve(y, p["eps_y"], p["x_ref"])
         b = g_all.solve(y, p["eps_y"], p["x_ref"])
@@ -269,3 +277,160 @@ def test_compact_layout_equals_fixed_layout(seed, hidden, enc):
     if ra.status == "optimal":
         assert abs(ra.objective - rb.objective) < 1e-6
         assert ra.n_binaries == rb.n_binaries
+
+
+# -- horizon N -----------------------------------------------------------------------------------------
+class _DefaultSearch:
+    """HiGHS's default-like search for every model: the lean settings (highs_backend.LEAN_SEARCH) made HiGHS
+    1.16 stop at a suboptimal point it reported optimal on a 3-step paper-encoded model (random_problem
+    seed 27, hidden (4, 3)); the exactness tests compare encodings, not search settings."""
+
+    def __enter__(self):
+        self.saved, HB.SMALL_MAX_BINARIES = HB.SMALL_MAX_BINARIES, 10**9
+
+    def __exit__(self, *exc):
+        HB.SMALL_MAX_BINARIES = self.saved
+
+
+def _check_horizon_sound(p, r, rng):
+    """Certified controls, boxes inside X and off every obstacle, sampled true trajectories inside them."""
+    N = r.controls.shape[0]
+    assert len(r.pred_boxes) == N and r.pred_boxes[0] == r.box and np.array_equal(r.controls[0], r.u)
+    for b in r.pred_boxes:
+        assert p["X"].contains_box(b) and all(b.is_disjoint(o) for o in p["obstacles"])
+    for i, xs in enumerate(sample_trajectories(p, r.controls, rng)):
+        assert np.all(r.pred_boxes[i].contains(xs)), f"a sampled state of step {i + 1} left its predicted box"
+
+
+@settings(max_examples=20, **SETTINGS)
+@given(seed=st.integers(0, 10**6), N=st.sampled_from([2, 3]), hidden=st.sampled_from([(3,), (4, 3)]),
+       n_obs=st.integers(0, 3))
+def test_horizon_fast_equals_paper(seed, N, hidden, n_obs):
+    p = random_problem(seed, 2, hidden, n_obs)
+    rng = np.random.default_rng(seed)
+    res = {}
+    with _DefaultSearch():
+        for enc in ("paper", "tight", "fast"):
+            r = make_guard(p, encoding=enc, horizon=N).solve(p["y"], p["eps_y"], p["x_ref"])
+            assert r.status in ("optimal", "infeasible"), r.message
+            if r.ok:
+                _check_horizon_sound(p, r, rng)
+            res[enc] = r
+    assert len({r.status for r in res.values()}) == 1, {k: r.status for k, r in res.items()}
+    if res["fast"].ok:
+        objs = [r.objective for r in res.values()]
+        assert max(objs) - min(objs) < 1e-6, objs
+
+
+@settings(max_examples=25, **SETTINGS)
+@given(seed=st.integers(0, 10**6), N=st.sampled_from([2, 3, 4]), hidden=st.sampled_from([(4,), (5, 4)]),
+       n_obs=st.integers(0, 3))
+def test_horizon_trajectories_stay_in_predicted_boxes(seed, N, hidden, n_obs):
+    p = random_problem(seed, 2, hidden, n_obs)
+    x_refs = p["x_ref"] + np.random.default_rng(seed).uniform(-0.5, 0.5, (N, 2))
+    g = make_guard(p, horizon=N)
+    r = g.solve(p["y"], p["eps_y"], x_refs)
+    assert r.status in ("optimal", "infeasible"), r.message
+    if r.ok:
+        assert r.controls.shape == (N, 2) and all(p["U"].contains(u) for u in r.controls)
+        _check_horizon_sound(p, r, np.random.default_rng(seed))
+        dist = sum(float(np.dot(g.weights, np.maximum(np.abs(b.lower - xr), np.abs(b.upper - xr))))
+                   for b, xr in zip(r.pred_boxes, x_refs, strict=True))
+        assert abs(r.objective - dist) < 1e-9  # each box against its own reference, equal weights
+
+
+def test_horizon_one_is_eq_mip():
+    p = random_problem(1, 2, (4, 3), 3)
+    a = make_guard(p).solve(p["y"], p["eps_y"], p["x_ref"])
+    b = make_guard(p, horizon=1).solve(p["y"], p["eps_y"], np.atleast_2d(p["x_ref"]))
+    assert a.status == b.status == "optimal"
+    assert np.array_equal(a.u, b.u) and a.objective == b.objective and a.box == b.box
+    assert b.controls.shape == (1, 2) and b.pred_boxes == [b.box]
+
+
+@pytest.mark.parametrize("horizon", [0, -1, 1.5, True, "2", None])
+def test_bad_horizon(horizon):
+    with pytest.raises(ValueError, match="horizon"):
+        SafetyGuard(robot_net(), X2, U2, [0.05, 0.05], [0.05, 0.05], [], horizon=horizon)
+
+
+def test_bad_horizon_x_ref():
+    g = SafetyGuard(robot_net(), X2, U2, [0.05, 0.05], [0.05, 0.05], [], horizon=3)
+    for bad in (np.ones((2, 2)), np.ones((3, 3)), [[1.0, np.nan]] * 3):
+        with pytest.raises(ValueError, match="x_ref"):
+            g.solve([1.0, 1.0], [0.05, 0.05], bad)
+
+
+def test_robot_horizon_moves_three_steps():
+    g = SafetyGuard(robot_net(), X2, U2, [0.05, 0.05], [0.05, 0.05], [Box([2, 2], [3, 3])], horizon=3)
+    r = g.solve([1.0, 1.0], [0.05, 0.05], [[1.25, 1.0], [1.5, 1.0], [1.75, 1.0]])
+    assert r.ok and np.allclose(r.controls, [[0.25, 0.0]] * 3, atol=1e-6)
+    # x + u: each box is the last one plus the control box [0.2, 0.25] (clipped at the edge of U) plus
+    # 2 eps_x; the first starts from the measured box of width 0.1
+    widths = [b.upper[0] - b.lower[0] for b in r.pred_boxes]
+    assert np.allclose(widths, [0.25, 0.4, 0.55], atol=1e-9), widths
+
+
+def test_tail_failure_is_reported():
+    """An obstacle only the certificate knows, on B_2 but off B_1: the step is uncertified, naming step 2."""
+    g = SafetyGuard(robot_net(), X2, U2, [0.05, 0.05], [0.05, 0.05], [], horizon=2)
+    y, ey, xr = [1.0, 1.0], [0.05, 0.05], [5.0, 1.0]
+    r = g.solve(y, ey, xr)
+    b1, b2 = r.pred_boxes
+    assert r.ok and b2.upper[0] > b1.upper[0]
+    g.obs_lo = np.array([[b2.upper[0] - 1e-3, b2.lower[1]]])  # the certificate checks every obstacle
+    g.obs_hi = np.array([[b2.upper[0] + 1.0, b2.upper[1]]])
+    r2 = g.solve(y, ey, xr)
+    assert r2.status is GuardStatus.UNCERTIFIED and r2.u is None and r2.controls is None
+    assert "predicted step 2" in r2.message and not r2.certificate.ok
+
+
+# -- filter ------------------------------------------------------------------------------------------
+@settings(max_examples=60, **SETTINGS)
+@given(seed=st.integers(0, 10**6), hidden=st.sampled_from([(3,), (5,), (4, 3)]), n_obs=st.integers(0, 4),
+       enc=st.sampled_from(["fast", "tight", "paper"]))
+def test_filter_is_closest_certified_control(seed, hidden, n_obs, enc):
+    p = random_problem(seed, 2, hidden, n_obs)
+    rng = np.random.default_rng(seed)
+    u_nom = rng.uniform(-1.5, 1.5, 2)
+    w = rng.uniform(0.2, 2.0, 2)
+    g = make_guard(p, encoding=enc, u_weights=w)
+    r = g.filter(p["y"], p["eps_y"], u_nom)
+    us, safe, _ = _grid_safe(p, g, 61)
+    if safe.any():
+        assert r.ok, f"grid found {safe.sum()} safe controls, filter said {r.status}: {r.message}"
+    if r.ok:
+        _check_sound(p, r, rng)
+        assert abs(r.objective - np.dot(w, np.abs(r.u - u_nom))) < 1e-12
+        if safe.any():
+            best = (np.abs(us[safe] - u_nom) * w).sum(axis=1).min()
+            assert r.objective <= best + 1e-6, (r.objective, best)
+
+
+@pytest.mark.parametrize("N", [1, 3])
+def test_filter_with_horizon_and_backends(N):
+    for seed in range(3):
+        p = random_problem(200 + seed, 2, (4,), 3)
+        u_nom = np.array([0.7, -0.4])
+        gh = make_guard(p, horizon=N)
+        rh = gh.filter(p["y"], p["eps_y"], u_nom)
+        rc = make_guard(p, horizon=N, backend="cvxpy").filter(p["y"], p["eps_y"], u_nom)
+        rs = gh.solve(p["y"], p["eps_y"], p["x_ref"])  # its controls are feasible for the filter too
+        assert rh.status == rc.status == rs.status
+        if rh.ok:
+            assert abs(rh.objective - rc.objective) < 1e-6
+            assert rh.objective <= float(np.abs(rs.u - u_nom).sum()) + 1e-9
+            assert rh.controls.shape == (N, 2)
+            _check_horizon_sound(p, rh, np.random.default_rng(seed))
+
+
+def test_filter_bad_input():
+    g = SafetyGuard(robot_net(), X2, U2, [0.05, 0.05], [0.05, 0.05], [])
+    with pytest.raises(ValueError, match="u_nominal"):
+        g.filter([1.0, 1.0], [0.05, 0.05], [0.1])
+    with pytest.raises(ValueError, match="u_weights"):
+        SafetyGuard(robot_net(), X2, U2, [0.05, 0.05], [0.05, 0.05], [], u_weights=[1.0, -1.0])
+    r = g.filter([1.0, 1.0], [0.05, 0.05], [0.1, -0.2])  # a nominal control inside U and safe: kept
+    assert r.ok and np.allclose(r.u, [0.1, -0.2], atol=1e-9) and r.objective < 1e-9
+    r = g.filter([1.0, 1.0], [0.05, 0.05], [0.1, 0.3])  # outside U = [-0.25, 0.25]^2: its nearest point
+    assert r.ok and np.allclose(r.u, [0.1, 0.25], atol=1e-9) and abs(r.objective - 0.05) < 1e-9

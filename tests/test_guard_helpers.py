@@ -62,3 +62,21 @@ def sample_next_states(p, u, rng, n=2000) -> np.ndarray:
     us[: n // 4] = np.where(rng.random((n // 4, lo_u.size)) < 0.5, lo_u, hi_u)
     wx = rng.uniform(-p["eps_x"], p["eps_x"], size=(n, lo_x.size))
     return p["model"].step(xs, us) + wx
+
+
+def sample_trajectories(p, controls, rng, n=500) -> list[np.ndarray]:
+    """True states x_1..x_N of n runs under ``controls`` (N, n_u): x_0 in the measured box, applied controls
+    clip(u_i + w_u) with |w_u| <= eps_u, x_{i+1} = f~(x_i, applied) + w_x with |w_x| <= eps_x."""
+    X, U = p["X"], p["U"]
+    lo_x = np.maximum(X.lower, p["y"] - p["eps_y"])
+    hi_x = np.minimum(X.upper, p["y"] + p["eps_y"])
+    x = rng.uniform(lo_x, hi_x, size=(n, lo_x.size))
+    x[: n // 4] = np.where(rng.random((n // 4, lo_x.size)) < 0.5, lo_x, hi_x)
+    out = []
+    for u in controls:
+        w_u = rng.uniform(-p["eps_u"], p["eps_u"], size=(n, u.size))
+        w_u[: n // 4] = np.where(rng.random((n // 4, u.size)) < 0.5, -p["eps_u"], p["eps_u"])
+        applied = np.clip(u + w_u, U.lower, U.upper)
+        x = p["model"].step(x, applied) + rng.uniform(-p["eps_x"], p["eps_x"], size=x.shape)
+        out.append(x)
+    return out

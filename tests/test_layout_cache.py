@@ -36,11 +36,12 @@ def _steps(p, n, seed):
 
 @settings(max_examples=40, **SETTINGS)
 @given(seed=st.integers(0, 10**6), n_x=st.sampled_from([2, 3]), hidden=st.sampled_from([(3,), (5,), (4, 3)]),
-       n_obs=st.integers(0, 4), enc=st.sampled_from(["fast", "tight"]))
-def test_cached_layout_equals_fresh_assembly(seed, n_x, hidden, n_obs, enc):
+       n_obs=st.integers(0, 4), enc=st.sampled_from(["fast", "tight"]), N=st.sampled_from([1, 1, 2]),
+       filtering=st.booleans())
+def test_cached_layout_equals_fresh_assembly(seed, n_x, hidden, n_obs, enc, N, filtering):
     p = random_problem(seed, n_x, hidden, n_obs)
-    a = make_guard(p, encoding=enc)
-    b = make_guard(p, encoding=enc)
+    a = make_guard(p, encoding=enc, horizon=N)
+    b = make_guard(p, encoding=enc, horizon=N)
     b._assemble = F.assemble  # no cache
     seen = []
     orig = a._assemble
@@ -52,7 +53,11 @@ def test_cached_layout_equals_fresh_assembly(seed, n_x, hidden, n_obs, enc):
 
     a._assemble = spy
     for y, ey, xr in list(_steps(p, 6, seed)) * 2:  # every layout is seen at least twice
-        ra, rb = a.solve(y, ey, xr), b.solve(y, ey, xr)
+        if filtering:  # the filter's objective block (u_nominal as the step-dependent numbers)
+            xr = xr[:2]
+            ra, rb = a.filter(y, ey, xr), b.filter(y, ey, xr)
+        else:
+            ra, rb = a.solve(y, ey, xr), b.solve(y, ey, xr)
         assert ra.status == rb.status and ra.n_binaries == rb.n_binaries
         if ra.status == "optimal":
             assert ra.objective == rb.objective and ra.milp_objective == rb.milp_objective

@@ -32,7 +32,8 @@ import numpy as np
 from ..boxes import Box, as_vector
 from ..model import ReluMLP
 
-__all__ = ["Certificate", "certify", "certify_arrays", "input_box", "stack_obstacles"]
+__all__ = ["Certificate", "certify", "certify_arrays", "certify_box", "certify_horizon",
+           "stack_obstacles"]
 
 DEFAULT_MARGIN = 1e-9
 
@@ -43,17 +44,6 @@ class Certificate:
     box: Box | None          # the recomputed certified next-state box (None if the input box is empty)
     reason: str              # "" when ok
     min_separation: float    # smallest per-obstacle separation (inf without obstacles)
-
-
-def input_box(state_box: Box, control_box: Box, eps_u, y, eps_y, u) -> tuple[np.ndarray, np.ndarray] | None:
-    """The NN input box [a0, b0] of Prop. 1 at control u (rounded outward), or None if the state part is empty."""
-    lo_x = np.maximum(state_box.lower, np.nextafter(y - eps_y, -np.inf))
-    hi_x = np.minimum(state_box.upper, np.nextafter(y + eps_y, np.inf))
-    if np.any(lo_x > hi_x):
-        return None
-    lo_u = np.maximum(control_box.lower, np.nextafter(u - eps_u, -np.inf))
-    hi_u = np.minimum(control_box.upper, np.nextafter(u + eps_u, np.inf))
-    return np.concatenate([lo_x, lo_u]), np.concatenate([hi_x, hi_u])
 
 
 def certify(model: ReluMLP, state_box: Box, control_box: Box, eps_x, eps_u, obstacles, y, eps_y, u,
@@ -91,11 +81,21 @@ def stack_obstacles(obstacles, n_x: int) -> tuple[np.ndarray, np.ndarray]:
 
 def certify_arrays(model, state_box, control_box, ex, eu, obs_lo, obs_hi, yv, ey, uv, margin) -> Certificate:
     """``certify`` on validated float64 vectors and stacked obstacles (the guard's fast path)."""
-    uv = control_box.clip_point(uv)  # a solver may return u~ a hair outside U
-    ib = input_box(state_box, control_box, eu, yv, ey, uv)
-    if ib is None:
+    lo_x = np.maximum(state_box.lower, np.nextafter(yv - ey, -np.inf))
+    hi_x = np.minimum(state_box.upper, np.nextafter(yv + ey, np.inf))
+    if np.any(lo_x > hi_x):
         return Certificate(False, None, "the measured box [y - eps_y, y + eps_y] does not meet X", float("nan"))
-    out_lo, out_hi = model.interval_bounds(ib[0], ib[1], outward=True).output
+    return certify_box(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_x, uv, margin)
+
+
+def certify_box(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_x, uv, margin) -> Certificate:
+    """The certificate for the state box [lo_x, hi_x] (the measured box, or a predicted box of the horizon)
+    at control ``uv`` (clipped into U first): Props. 1-3 in float64, rounded outward."""
+    uv = control_box.clip_point(uv)  # a solver may return u~ a hair outside U
+    lo_u = np.maximum(control_box.lower, np.nextafter(uv - eu, -np.inf))
+    hi_u = np.minimum(control_box.upper, np.nextafter(uv + eu, np.inf))
+    out_lo, out_hi = model.interval_bounds(np.concatenate([lo_x, lo_u]), np.concatenate([hi_x, hi_u]),
+                                           outward=True).output
     lo = np.nextafter(out_lo - ex, -np.inf)  # eq. mip_actual_reachable, rounded outward (as Box.grow)
     hi = np.nextafter(out_hi + ex, np.inf)
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
@@ -111,6 +111,19 @@ def certify_arrays(model, state_box, control_box, ex, eu, obs_lo, obs_hi, yv, ey
         return Certificate(False, box, f"the certified box comes within {sep:.3g} of an obstacle "
                                        f"(needs separation > {margin:.3g})", sep)
     return Certificate(True, box, "", sep)
+
+
+def certify_horizon(model, state_box, control_box, ex, eu, obs_lo, obs_hi, yv, ey, controls, margin) -> list:
+    """Certificates of the predicted boxes B_1..B_N: B_1 from the measured box at controls[0] (as
+    ``certify_arrays``), B_{i+1} recomputed from the certified B_i at controls[i].  Stops at the first
+    failure (the last certificate of the list is then the failing one)."""
+    certs = [certify_arrays(model, state_box, control_box, ex, eu, obs_lo, obs_hi, yv, ey, controls[0], margin)]
+    for u in controls[1:]:
+        if not certs[-1].ok:
+            break
+        b = certs[-1].box
+        certs.append(certify_box(model, state_box, control_box, ex, eu, obs_lo, obs_hi, b.lower, b.upper, u, margin))
+    return certs
 
 
 def _min_sep(box: Box, lo: np.ndarray, hi: np.ndarray) -> float:

@@ -1,0 +1,83 @@
+"""Per-step reachable boxes and pre-bounds (Sec. 3.2), and the obstacle prefilter, for the guard.
+
+``Reach.bounds(lo_x, hi_x)`` propagates a state box x all of U through the net (interval arithmetic,
+outward rounded): the hidden layers' pre-bounds and the reachable box R (grown by eps_x) of every
+admissible control.  ``Reach.candidates(R)`` keeps the (margin-grown) obstacles that meet R (sound: every
+certified box lies in R, as interval propagation is monotone in its input box), through an STRtree on
+their (x, y) projections for large maps.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..boxes import Box
+from ..model import ReluMLP
+
+__all__ = ["Reach"]
+
+_STRTREE_MIN = 64    # below this many obstacles a vectorised scan beats the tree
+
+
+class Reach:
+    def __init__(self, model: ReluMLP, control_box: Box, eps_x, eps_u, og_lo, og_hi, *, cells: bool,
+                 u_splits: int, prefilter: bool):
+        self.model, self.control_box, self.eps_x, self.eps_u = model, control_box, eps_x, eps_u
+        self.og_lo, self.og_hi, self.prefilter = og_lo, og_hi, prefilter
+        self._cells = self._make_cells(u_splits) if cells and control_box.dim <= 3 else None
+        self.tree = None
+        if prefilter and og_lo.shape[0] >= _STRTREE_MIN and og_lo.shape[1] >= 2:
+            import shapely
+
+            self.tree = shapely.STRtree(shapely.box(og_lo[:, 0], og_lo[:, 1], og_hi[:, 0], og_hi[:, 1]))
+
+    def bounds(self, a0x, b0x):
+        """Pre-bounds and the reachable box R over [a0x, b0x] x U (outward rounded): (pre, r_lo, r_hi).
+
+        With two or more hidden layers U is also cut into a grid of cells, each grown by 2 eps_u so that every
+        admissible control box (width <= 2 eps_u, inside U) lies inside one grown cell; interval propagation
+        is monotone, so the union of the cells' bounds is valid for every control box, and much tighter
+        than one propagation over all of U in the deeper layers (fewer unstable neurons, smaller big-M).
+        The intersection with the plain bounds is then valid as well.
+        """
+        U = self.control_box
+        lb = self.model.interval_bounds(np.concatenate([a0x, U.lower]), np.concatenate([b0x, U.upper]), outward=True)
+        pre = lb.pre
+        if self._cells is not None:
+            c_lo, c_hi = self._cells
+            k = c_lo.shape[0]
+            cb = self.model.interval_bounds(np.hstack([np.tile(a0x, (k, 1)), c_lo]),
+                                            np.hstack([np.tile(b0x, (k, 1)), c_hi]), outward=True)
+            pre = [(np.maximum(lo, cl.min(axis=0)), np.minimum(hi, ch.max(axis=0)))
+                   for (lo, hi), (cl, ch) in zip(pre, cb.pre, strict=True)]
+        lo, hi = pre[-1]
+        return pre[:-1], np.nextafter(lo - self.eps_x, -np.inf), np.nextafter(hi + self.eps_x, np.inf)
+
+    def _make_cells(self, splits: int):
+        if splits <= 1 or len(self.model.layers) < 3:
+            return None  # one hidden layer: interval bounds of an affine layer are already exact
+        U, n_u = self.control_box, self.control_box.dim
+        edges = [np.linspace(U.lower[j], U.upper[j], splits + 1) for j in range(n_u)]
+        grids = np.meshgrid(*[np.arange(splits)] * n_u, indexing="ij")
+        idx = np.stack([g.ravel() for g in grids], axis=1)
+        lo = np.stack([edges[j][idx[:, j]] for j in range(n_u)], axis=1)
+        hi = np.stack([edges[j][idx[:, j] + 1] for j in range(n_u)], axis=1)
+        g = 2 * self.eps_u
+        lo = np.maximum(U.lower, np.nextafter(lo - g, -np.inf))
+        hi = np.minimum(U.upper, np.nextafter(hi + g, np.inf))
+        return lo, hi
+
+    def candidates(self, r_lo, r_hi) -> np.ndarray:
+        """Indices of (margin-grown) obstacles that meet the reachable box [r_lo, r_hi]."""
+        n = self.og_lo.shape[0]
+        if not self.prefilter:
+            return np.arange(n)
+        if self.tree is not None:
+            import shapely
+
+            idx = np.sort(self.tree.query(shapely.box(r_lo[0], r_lo[1], r_hi[0], r_hi[1])))
+        else:
+            idx = np.arange(n)
+        if idx.size == 0:
+            return idx.astype(np.int64)
+        meet = np.all((self.og_lo[idx] <= r_hi) & (self.og_hi[idx] >= r_lo), axis=1)
+        return idx[meet]
