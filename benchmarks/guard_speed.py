@@ -19,8 +19,13 @@ the model's next state):
 in the MILP: prefilter off).  Columns: median / p90 in ms; ratio = paper median / fast median;
 max |dobj| = largest objective difference between the encodings over the steps both solved.
 
+``horizon`` rows: the car cases (``car``, ``shipped``) with the fast encoding at horizons 1, 3, 5, 10 on the
+same steps (every predicted box against the step's reference), side by side: median / p90 ms and the
+median binaries per solve (``--horizons``, ``--horizon-steps``; 20 s HiGHS limit per solve).
+
 Usage: python benchmarks/guard_speed.py [--quick] [--steps N] [--cases robot,car,carlike,carlike10k,deep,shipped]
-                                       [--no-cvxpy] [--paper-deep-steps K]
+                                       [--no-cvxpy] [--paper-deep-steps K] [--horizons 1,3,5,10]
+                                       [--horizon-steps K]
 """
 from __future__ import annotations
 
@@ -150,10 +155,10 @@ def shipped_case(rng, n_steps):
     return case
 
 
-def run(case, encoding, prefilter=True, time_limit=None, max_steps=None, backend="highs"):
+def run(case, encoding, prefilter=True, time_limit=None, max_steps=None, backend="highs", horizon=1):
     g = SafetyGuard(case["model"], case["X"], case["U"], case["eps_x"], case["eps_u"], case["obstacles"],
                     encoding=encoding, weights=case["weights"], prefilter=prefilter, time_limit=time_limit,
-                    backend=backend)
+                    backend=backend, horizon=horizon)
     rows = []
     for y, ey, xr in case["steps"][:max_steps]:
         r = g.solve(y, ey, xr)
@@ -178,6 +183,24 @@ def summarize(name, enc, g, rows):
     return np.median(tot)
 
 
+def horizon_table(cases, horizons, n_steps):
+    """The car cases at several horizons (fast encoding), side by side."""
+    print()
+    print("horizon N (fast encoding): median / p90 ms per solve, median binaries, statuses")
+    print(f"{'case':<10} " + " ".join(f"{'N=' + str(h):>22}" for h in horizons))
+    for name, case in cases:
+        cells, counts = [], []
+        for h in horizons:
+            _, rows = run(case, "fast", time_limit=20.0, max_steps=n_steps, horizon=h)
+            tot = np.array([r[3] for r in rows])
+            nb = np.array([r[2] for r in rows])
+            cells.append(f"{np.median(tot):8.2f} /{pct(tot, 90):8.2f} {int(np.median(nb)):>4}")
+            st = [str(r[0]) for r in rows]
+            counts.append(f"N={h}: " + ", ".join(f"{k} {st.count(k)}" for k in sorted(set(st))))
+        print(f"{name:<10} " + " ".join(f"{c:>22}" for c in cells))
+        print(f"{'':<10} " + "; ".join(counts))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="a short run (40 steps, fewer for the deep net)")
@@ -188,6 +211,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--paper-deep-steps", type=int, default=None,
                     help="steps of the paper encoding on the 64-64 net (default 3; 20 s limit each)")
+    ap.add_argument("--horizons", default="1,3,5,10", help="horizons of the car rows ('' to skip)")
+    ap.add_argument("--horizon-steps", type=int, default=None, help="steps per horizon (default 40, --quick 15)")
     a = ap.parse_args(argv)
     n = a.steps or (40 if a.quick else 200)
     cases = a.cases.split(",")
@@ -196,6 +221,7 @@ def main(argv=None):
     print(f"{'case':<10} {'enc':<6} {'steps':>5} {'bin med/max':>11} {'build':>8} {'med':>8} {'p90':>8} {'max':>8} "
           f"{'ovh med':>7} {'ovh p90':>7} {'hig med':>7} {'hig p90':>7}  statuses")
     summary = []
+    car_cases = []
     for name in ("robot", "car", "carlike", "carlike10k", "deep", "shipped"):
         if name not in cases:
             continue
@@ -214,6 +240,8 @@ def main(argv=None):
             case = car_case(rng, n, n_extra=9980)
         else:
             case = car_case(rng, max(10, n // 4), hidden=(64, 64), plain=True)
+        if name in ("car", "shipped"):
+            car_cases.append((name, case))
         g_fast, fast = run(case, "fast")
         m_fast = summarize(name, "fast", g_fast, fast)
         if a.cvxpy and name in ("robot", "car"):  # the modelling-layer backend on the same steps
@@ -232,8 +260,9 @@ def main(argv=None):
             continue
         g_pap, pap = run(case, "paper", prefilter=False, time_limit=tl, max_steps=k)
         m_pap = summarize(name, "paper", g_pap, pap)
-        diffs = [abs(f[1] - p[1]) for f, p in zip(fast, pap) if f[0] == p[0] == "optimal"]
-        mismatch = sum(1 for f, p in zip(fast, pap) if p[0] in ("optimal", "infeasible") and f[0] != p[0])
+        pairs = list(zip(fast, pap, strict=False))  # the paper may run fewer steps
+        diffs = [abs(f[1] - p[1]) for f, p in pairs if f[0] == p[0] == "optimal"]
+        mismatch = sum(1 for f, p in pairs if p[0] in ("optimal", "infeasible") and f[0] != p[0])
         summary.append((name, m_fast, m_pap, (max(diffs) if diffs else float("nan"), len(diffs), mismatch),
                         case["paper_s"]))
     print()
@@ -249,6 +278,9 @@ def main(argv=None):
         c20 = next(s[1] for s in summary if s[0] == "carlike")
         c10k = next(s[1] for s in summary if s[0] == "carlike10k")
         print(f"carlike 10k / 20 obstacles (fast, median): {c10k / c20:.2f}x")
+    horizons = [int(h) for h in a.horizons.split(",") if h.strip()]
+    if horizons and car_cases:
+        horizon_table(car_cases, horizons, a.horizon_steps or (15 if a.quick else 40))
 
 
 if __name__ == "__main__":
