@@ -16,7 +16,6 @@ __all__ = ["CvxpyBackend"]
 
 
 class CvxpyBackend:
-    name = "cvxpy"
 
     def __init__(self, template, time_limit: float | None, tol: float):
         import cvxpy as cp

@@ -76,7 +76,6 @@ def _new_highs(highspy):
 
 
 class HighsBackend:
-    name = "highs"
 
     def __init__(self, time_limit: float | None, tol: float):
         import highspy
