@@ -81,12 +81,16 @@ class Platform:
                  planner: dict | None = None, encoding: str = "fast"):
         self.scenario = scenario
         self.plane_dims = (0, 1)
-        self.planner_settings = self.planner_defaults.resolve(scenario.planner, **(planner or {}))
+        self.planner_settings = self.default_settings().resolve(scenario.planner, **(planner or {}))
         self.model, self.eps_x = self._model_and_eps(model, eps_x)
         self.encoding = encoding
         self.sensor = self.make_sensor()
         self.guard_obstacles: list[Box] = self.make_guard_obstacles()
         self.weights = self.objective_weights()
+
+    def default_settings(self) -> PlannerSettings:
+        """The planner's defaults for this system on this scenario (a map's [planner] table overrides them)."""
+        return self.planner_defaults
 
     # -- the model -------------------------------------------------------------------------------
     def default_model(self) -> tuple[ReluMLP, np.ndarray | None]:

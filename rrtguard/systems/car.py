@@ -8,7 +8,7 @@ for both) -- and the tracking rules a car that cannot stop needs.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -49,11 +49,13 @@ class CarPlatform(Platform):
     additive_model_error = False
     clearance_of = "body"
     kinematics = CarKinematics()
-    planner_defaults = PlannerSettings(clearance=0.5, goal_tolerance=1.5, steer="grid", time_limit=120.0,
+    planner_defaults = PlannerSettings(goal_tolerance=1.5, steer="grid", time_limit=120.0,
                                        max_nodes=100_000, goal_bias=0.05, extend=10, heading_weight=5.0,
                                        body=True, body_bins=36)
     #: weight of the heading (m per rad) in the guard's l1 objective
     heading_weight = 0.5
+    #: the pure-pursuit look-ahead (m): the guard aims at the first waypoint this far from the last box
+    lookahead_m = 3.0
 
     def __init__(self, scenario, model=None, eps_x=None, **kw):
         from ..body import CarBody
@@ -63,8 +65,25 @@ class CarPlatform(Platform):
         # a car cannot stop: look ahead over the waypoints and aim 3 m ahead (pure pursuit); the planner ends its
         # path within its goal tolerance of the goal, the loop pops within pop_tolerance of a box, and 1 m more
         # allows for the car's tracking error
-        self.policy = WaypointPolicy(lookahead=10, pop_tolerance=0.3, target_distance=3.0,
+        self.policy = WaypointPolicy(lookahead=10, pop_tolerance=0.3, target_distance=self.lookahead_m,
                                      goal_tolerance=float(self.planner_settings.goal_tolerance) + 0.3 + 1.0)
+
+    def turning_radius(self) -> float:
+        """The rear axle's minimum turning radius l / tan(delta_max) (m), delta_max from the map's U."""
+        U = self.scenario.control_box
+        return self.kinematics.wheelbase / np.tan(float(np.max(np.abs([U.lower[1], U.upper[1]]))))
+
+    def default_settings(self) -> PlannerSettings:
+        """The car's defaults, with the clearance derived from the car, not a per-map key.
+
+        The tree's reference can turn at the minimum radius R; a car that aims ``lookahead_m`` = L ahead
+        (pure pursuit) lags such a turn in heading by up to about L / R, and its nose -- wheelbase plus front
+        overhang ahead of the rear axle, which the loop steers -- swings sideways by (l + f) sin(L / R).  Every
+        tree node's body keeps that much from the walls and X's edges (the body-grown boxes the guard must
+        miss): 6 sin(3 / 7.3) = 2.4 m for the bundled car."""
+        reach = self.body.wheelbase + self.body.front_overhang
+        lag = min(self.lookahead_m / self.turning_radius(), np.pi / 2)
+        return replace(self.planner_defaults, clearance=round(float(reach * np.sin(lag)), 3))
 
     def default_model(self):
         from ..learning.car_model import load_shipped_car_model, shipped_car_eps_x
