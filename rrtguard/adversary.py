@@ -75,7 +75,7 @@ class Adversary:
         w = self.platform.sensor.biased_noise(self.x, self.d, eps) if self.x is not None else None
         return w if w is not None else np.where(rng.random(eps.shape) < 0.5, -eps, eps)
 
-    def _worst_corner(self, sol) -> np.ndarray:
+    def worst_corner(self, sol) -> np.ndarray:
         """The vertex of the certified box with the least clearance to a hazard."""
         if self._target is not None and self._target[0] == id(sol):
             return self._target[1]
@@ -94,7 +94,7 @@ class Adversary:
         """Index of the candidate next state nearest (scaled by the box's half-widths) to the worst corner."""
         box: Box = sol.box
         scale = np.maximum(box.half_width, 1e-12)
-        t = self._worst_corner(sol)
+        t = self.worst_corner(sol)
         return int(np.argmin((((candidates_next - t) / scale) ** 2).sum(axis=1)))
 
     def actuator(self, x, u_cmd, sol) -> np.ndarray:

@@ -18,33 +18,9 @@ from rrtguard.cli import main
 from rrtguard.scenario import Scenario
 from rrtguard.systems import make_platform
 from rrtguard.tracking import track
+from conftest import map_text
 
-SMALL_MAP = """\
-system = "robot"
-name = "small room"
-
-[bounds]
-state_lower   = [0.0, 0.0]
-state_upper   = [5.0, 5.0]
-control_lower = [-0.25, -0.25]
-control_upper = [0.25, 0.25]
-
-[uncertainty]
-eps_x = [0.05, 0.05]
-eps_y = [0.05, 0.05]
-eps_u = [0.05, 0.05]
-
-[task]
-start = [1.0, 1.0]
-goal  = [4.0, 4.0]
-
-[planner]
-clearance = 0.2
-
-[[obstacles]]
-lower = [2.0, 1.8]
-upper = [3.0, 3.2]
-"""
+SMALL_MAP = map_text("small_room.toml")
 
 # fields that depend only on (map, seed, mode), not on where or when the run was executed
 DETERMINISTIC = ("status", "steps", "collisions", "box_escapes", "infeasible_steps", "min_clearance", "path_waypoints")
@@ -126,7 +102,7 @@ def test_car_adversary_never_leaves_the_bounds(x, u, seed):
     w_u = adv.actuator(x, u, sol)
     assert np.all(np.abs(w_u) <= setup.eps_u)
     # the push is the best of the candidates: no vertex of W_u lands closer to the worst corner
-    t = adv._worst_corner(sol)
+    t = adv.worst_corner(sol)
     scale = sol.box.half_width
     dist = lambda w_: float((((setup.step(x, setup.scenario.control_box.clip_point(u + w_)) - t) / scale) ** 2).sum())
     assert all(dist(w_u) <= dist(c) + 1e-12 for c in Box(-setup.eps_u, setup.eps_u).corners())

@@ -12,8 +12,8 @@ from rrtguard.boxes import Box
 from rrtguard.systems import load_scenario
 from rrtguard.systems import make_platform
 from rrtguard.tracking import track
+from conftest import CAR_MAZE
 
-CAR_MAZE = "maps/car_maze.toml"
 
 
 @pytest.fixture(scope="module", params=[0, 1])

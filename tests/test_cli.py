@@ -8,6 +8,7 @@ import pytest
 
 from rrtguard.cli import main
 from rrtguard.model import ReluMLP
+from conftest import ROBOT_MAZE
 
 
 def run_cli(*args):
@@ -17,7 +18,7 @@ def run_cli(*args):
 
 def test_plan_and_track_writes_every_file(tmp_path):
     out = tmp_path / "run"
-    code, stdout, stderr = run_cli("plan-and-track", "maps/robot_maze.toml", "--out", out, "--seed", 2,
+    code, stdout, stderr = run_cli("plan-and-track", str(ROBOT_MAZE), "--out", out, "--seed", 2,
                                    "--disturbance", "corners")
     assert code == 0, stderr
     summary = json.loads((out / "summary.json").read_text())
@@ -73,7 +74,7 @@ def test_missing_map_exit_2(tmp_path):
 def test_wrong_model_shape_exit_2(tmp_path):
     m = ReluMLP([(np.ones((3, 5)), np.zeros(3)), (np.ones((3, 3)), np.zeros(3))])
     m.save(tmp_path / "m.npz")
-    code, _, stderr = run_cli("plan-and-track", "maps/robot_maze.toml", "--model", tmp_path / "m.npz",
+    code, _, stderr = run_cli("plan-and-track", str(ROBOT_MAZE), "--model", tmp_path / "m.npz",
                               "--out", tmp_path / "o")
     assert code == 2 and "m.npz" in stderr and "inputs" in stderr and "Traceback" not in stderr
     assert not (tmp_path / "o").exists()
@@ -81,7 +82,7 @@ def test_wrong_model_shape_exit_2(tmp_path):
 
 def test_nan_model_exit_2(tmp_path):
     np.savez(tmp_path / "nan.npz", W0=np.full((2, 4), np.nan), b0=np.zeros(2))
-    code, _, stderr = run_cli("plan-and-track", "maps/robot_maze.toml", "--model", tmp_path / "nan.npz",
+    code, _, stderr = run_cli("plan-and-track", str(ROBOT_MAZE), "--model", tmp_path / "nan.npz",
                               "--out", tmp_path / "o")
     assert code == 2 and "NaN" in stderr and "Traceback" not in stderr
 
@@ -94,6 +95,6 @@ def test_help_explains():
 
 
 def test_bad_arguments_exit_2(tmp_path):
-    assert main(["plan-and-track", "maps/robot_maze.toml", "--max-steps", "0", "--out", str(tmp_path / "o")]) == 2
-    code, _, stderr = run_cli("plan-and-track", "maps/robot_maze.toml", "--disturbance", "gale")
+    assert main(["plan-and-track", str(ROBOT_MAZE), "--max-steps", "0", "--out", str(tmp_path / "o")]) == 2
+    code, _, stderr = run_cli("plan-and-track", str(ROBOT_MAZE), "--disturbance", "gale")
     assert code == 2 and "gale" in stderr

@@ -5,6 +5,7 @@ from rrtguard import Box, ReluMLP, SafetyGuard
 from rrtguard.model import robot_net
 from rrtguard.systems import load_scenario
 from rrtguard.systems import CarKinematics
+from conftest import ROBOT_MAZE
 
 X = Box([-1, -1], [10, 10])
 U = Box([-0.25, -0.25], [0.25, 0.25])
@@ -12,7 +13,7 @@ EPS = [0.05, 0.05]
 
 
 def test_robot_control_box_is_symmetric():
-    sc = load_scenario("maps/robot_maze.toml")
+    sc = load_scenario(str(ROBOT_MAZE))
     assert np.array_equal(sc.control_box.lower, [-0.25, -0.25]) and np.array_equal(sc.control_box.upper, [0.25, 0.25])
 
 

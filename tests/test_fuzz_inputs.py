@@ -19,30 +19,9 @@ from rrtguard.cli import main
 from rrtguard.model import ReluMLP, robot_net
 from rrtguard.scenario import Scenario
 from rrtguard.systems import load_scenario
+from conftest import map_text
 
-SMALL_MAP = """\
-system = "robot"
-name = "small room"
-
-[bounds]
-state_lower   = [0.0, 0.0]
-state_upper   = [5.0, 5.0]
-control_lower = [-0.25, -0.25]
-control_upper = [0.25, 0.25]
-
-[uncertainty]
-eps_x = [0.05, 0.05]
-eps_y = [0.05, 0.05]
-eps_u = [0.05, 0.05]
-
-[task]
-start = [1.0, 1.0]
-goal  = [4.0, 4.0]
-
-[[obstacles]]
-lower = [2.0, 1.8]
-upper = [3.0, 3.2]
-"""
+SMALL_MAP = map_text("small_room.toml")
 BASE = tomllib.loads(SMALL_MAP)
 FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
                                                                         HealthCheck.too_slow])

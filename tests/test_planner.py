@@ -14,34 +14,16 @@ from rrtguard.model import robot_net
 from rrtguard.planning import PlanningError, PlanResult, dijkstra_path, edge_weights_l1, tree_path
 from rrtguard.planning.rrt import ReachTree, SafeSet, control_grid
 from rrtguard.systems import CarPlatform, load_scenario, make_platform
+from conftest import CAR_MAZE, ROBOT_MAZE, map_text
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def plan(sc, model, seed=0, **kw):
     """Plan through the scenario's platform (its planner defaults and body filter), with ``model``."""
     return make_platform(sc, model).plan(seed=seed, **kw)
-MAZE = ROOT / "maps" / "robot_maze.toml"
-CAR_MAZE = ROOT / "maps" / "car_maze.toml"
+MAZE = ROBOT_MAZE
 
-SMALL = """\
-system = "robot"
-[bounds]
-state_lower = [-1.0, -1.0]
-state_upper = [6.0, 6.0]
-control_lower = [-0.25, -0.25]
-control_upper = [0.25, 0.25]
-[uncertainty]
-eps_x = [0.05, 0.05]
-eps_y = [0.05, 0.05]
-eps_u = [0.05, 0.05]
-[task]
-start = [5.0, 5.0]
-goal = [0.0, 0.0]
-[[obstacles]]
-lower = [1.0, 1.0]
-upper = [4.0, 4.0]
-"""
+SMALL = map_text("small_square.toml")
 
 
 def check_tree(sc, model, r: PlanResult, clearance: float, goal_tol: float):
@@ -332,22 +314,7 @@ def test_edge_weights_are_l1_over_positions():
 
 # -- the car: heading metric, grid steering, whole-body clearance -------------------------------------------------
 
-CAR_SMALL = """\
-system = "car"
-[bounds]
-state_lower = [-25.0, -25.0, -3.14159]
-state_upper = [25.0, 25.0, 3.14159]
-control_lower = [2.0, -0.6]
-control_upper = [5.0, 0.6]
-[uncertainty]
-eps_u = [0.01, 0.0087]
-[task]
-start = [-18.0, -18.0, 0.0]
-goal = [18.0, 18.0]
-[[obstacles]]
-lower = [-5.0, -25.0]
-upper = [-2.0, 10.0]
-"""
+CAR_SMALL = map_text("car_small.toml")
 
 
 class TrueCar:

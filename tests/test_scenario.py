@@ -12,58 +12,19 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from rrtguard.boxes import Box
 from rrtguard.scenario import Scenario, ScenarioError
 from rrtguard.systems import load_scenario
-
-ROOT = Path(__file__).resolve().parents[1]
-
-BASE = """\
-system = "robot"
-[bounds]
-state_lower   = [-1.0, -1.0]
-state_upper   = [10.0, 10.0]
-control_lower = [-0.25, -0.25]
-control_upper = [0.25, 0.25]
-[uncertainty]
-eps_x = [0.05, 0.05]
-eps_y = [0.05, 0.05]
-eps_u = [0.05, 0.05]
-[task]
-start = [9.0, 9.0]
-goal  = [0.0, 0.0]
-[[obstacles]]
-lower = [7.0, 5.0]
-upper = [8.0, 12.0]
-[[obstacles]]
-lower = [2.0, 2.0]
-upper = [3.0, 3.0]
-[[beacons]]
-position = [0.0, 5.0]
-[[beacons]]
-position = [5.0, 0.0]
-"""
-
-CAR = """\
-system = "car"
-[bounds]
-state_lower   = [-50.0, -50.0, -3.2]
-state_upper   = [50.0, 50.0, 3.2]
-control_lower = [2.0, -0.6]
-control_upper = [5.0, 0.6]
-[uncertainty]
-eps_u = [0.01, 0.0087]
-[task]
-start = [-40.0, -40.0, 0.0]
-goal  = [40.0, 40.0]
-"""
+from conftest import CAR_MAZE, ROBOT_MAZE, map_text, write_map
 
 
-def write(tmp_path: Path, text: str, name: str = "m.toml") -> Path:
-    p = tmp_path / name
-    p.write_text(text)
-    return p
+BASE = map_text("scenario_robot.toml")
+
+CAR = map_text("scenario_car.toml")
+
+
+
 
 
 def test_base_file_loads(tmp_path):
-    s = load_scenario(write(tmp_path, BASE))
+    s = load_scenario(write_map(tmp_path, BASE))
     assert isinstance(s, Scenario) and s.system == "robot"
     assert s.state_box == Box([-1, -1], [10, 10]) and s.control_box == Box([-0.25, -0.25], [0.25, 0.25])
     np.testing.assert_array_equal(s.eps_x, [0.05, 0.05])
@@ -74,18 +35,18 @@ def test_base_file_loads(tmp_path):
 
 
 def test_planner_table(tmp_path):
-    s = load_scenario(write(tmp_path, BASE + "[planner]\nclearance = 0.3\nmax_nodes = 100\nbody = false\n"))
+    s = load_scenario(write_map(tmp_path, BASE + "[planner]\nclearance = 0.3\nmax_nodes = 100\nbody = false\n"))
     assert s.planner == {"clearance": 0.3, "max_nodes": 100, "body": False}
 
 
 def test_car_may_omit_eps_x_and_eps_y(tmp_path):
-    s = load_scenario(write(tmp_path, CAR))
+    s = load_scenario(write_map(tmp_path, CAR))
     assert s.eps_x is None and s.eps_y is None and s.beacons is None and s.obstacles == []
     assert s.state_box.dim == 3 and s.start.shape == (3,) and s.goal.shape == (2,)
 
 
 def test_bundled_robot_maze():
-    s = load_scenario(ROOT / "maps" / "robot_maze.toml")
+    s = load_scenario(ROBOT_MAZE)
     assert s.system == "robot" and len(s.obstacles) >= 14
     assert s.state_box == Box([-1, -1], [10, 10]) and s.control_box == Box([-0.25, -0.25], [0.25, 0.25])
     for e in (s.eps_x, s.eps_y, s.eps_u):
@@ -117,14 +78,14 @@ def _square_can_travel(s, side: float, h: float = 0.05) -> bool:
 
 def test_bundled_maze_passages_are_wide_enough():
     """A 0.8-wide square gets from start to goal, a 1.1-wide one does not (the passages are narrow)."""
-    s = load_scenario(ROOT / "maps" / "robot_maze.toml")
+    s = load_scenario(ROBOT_MAZE)
     assert _square_can_travel(s, 0.8)
     assert not _square_can_travel(s, 1.1)
 
 
-@pytest.mark.skipif(not (ROOT / "maps" / "car_maze.toml").exists(), reason="car maze not written yet")
+@pytest.mark.skipif(not CAR_MAZE.exists(), reason="car maze not written yet")
 def test_bundled_car_maze():
-    s = load_scenario(ROOT / "maps" / "car_maze.toml")
+    s = load_scenarioCAR_MAZE
     assert s.system == "car" and s.state_box.dim == 3
 
 
@@ -179,7 +140,7 @@ BAD = [
 
 @pytest.mark.parametrize("text,words", BAD, ids=[f"bad{i}" for i in range(len(BAD))])
 def test_bad_input_names_file_table_field(tmp_path, text, words):
-    p = write(tmp_path, text, "bad_map.toml")
+    p = write_map(tmp_path, text, "bad_map.toml")
     with pytest.raises(ScenarioError) as ei:
         load_scenario(p)
     msg = str(ei.value)
@@ -239,7 +200,7 @@ def mutated(draw):
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(text=mutated())
 def test_fuzz_loader_only_raises_scenario_error(tmp_path, text):
-    p = write(tmp_path, text, "fuzz.toml")
+    p = write_map(tmp_path, text, "fuzz.toml")
     try:
         s = load_scenario(p)
     except ScenarioError as exc:

@@ -7,8 +7,8 @@ from rrtguard.scenario import Scenario
 from rrtguard.systems import load_scenario
 from rrtguard.systems import make_platform
 from rrtguard.tracking import track
+from conftest import ROBOT_MAZE
 
-ROBOT_MAZE = "maps/robot_maze.toml"
 
 
 @pytest.fixture(scope="module")
