@@ -85,7 +85,7 @@ def test_bundled_maze_passages_are_wide_enough():
 
 @pytest.mark.skipif(not CAR_MAZE.exists(), reason="car maze not written yet")
 def test_bundled_car_maze():
-    s = load_scenarioCAR_MAZE
+    s = load_scenario(CAR_MAZE)
     assert s.system == "car" and s.state_box.dim == 3
 
 
