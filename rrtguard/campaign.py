@@ -149,7 +149,8 @@ def run_one(spec: RunSpec) -> dict:
         rec["x_ref_final"] = last.x_ref if last else None
         rec.update(status=str(tr.status), reached=bool(tr.reached_goal), steps=int(tr.steps),
                    collisions=int(tr.collisions), box_escapes=int(tr.box_escapes),
-                   infeasible_steps=int(tr.infeasible_steps), min_clearance=_finite_or_none(clearance),
+                   infeasible_steps=int(tr.infeasible_steps), fallback_steps=int(tr.fallback_steps),
+                   min_clearance=_finite_or_none(clearance),
                    tracking_error=tr.tracking_error_stats(),
                    guard_binaries_median=(float(np.median([r.n_binaries for r in tr.records])) if tr.records else None),
                    guard_ms={k: round(float(v), 4) for k, v in st.items()} | {"n": len(tr.guard_ms)},

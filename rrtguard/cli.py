@@ -140,7 +140,7 @@ def cmd_plan_and_track(args) -> int:
     bar.close()
     summary = _summary(platform, reached_goal=tr.reached_goal, status=str(tr.status), message=tr.message,
                        steps=tr.steps, collisions=tr.collisions, box_escapes=tr.box_escapes,
-                       infeasible_steps=tr.infeasible_steps,
+                       infeasible_steps=tr.infeasible_steps, fallback_steps=tr.fallback_steps,
                        guard_ms={k: v for k, v in tr.guard_ms_stats().items() if k in ("median", "p90", "max")},
                        plan_s=plan_s, tree_nodes=result.n_nodes, path_waypoints=len(result.reference),
                        min_clearance=tr.min_clearance, tracking_error=tr.tracking_error_stats(), seed=args.seed, disturbance=args.disturbance,

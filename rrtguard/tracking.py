@@ -53,7 +53,7 @@ class StepRecord:
     box_lower: list
     box_upper: list
     x_next: list
-    objective: float
+    objective: float | None         # the guard's objective (None on a shifted-tail fallback step)
     guard_ms: float
     n_binaries: int
     polygon: list | None = None     # the localization polygon P_xy, when the sensor gives one
@@ -61,7 +61,8 @@ class StepRecord:
     pred_upper: list | None = None
 
     def to_json(self) -> dict:
-        return {k: v for k, v in asdict(self).items() if v is not None}
+        optional = ("polygon", "pred_lower", "pred_upper")
+        return {k: v for k, v in asdict(self).items() if v is not None or k not in optional}
 
 
 @dataclass(kw_only=True)
@@ -71,6 +72,7 @@ class TrackResult:
     collisions: int = 0
     box_escapes: int = 0
     infeasible_steps: int = 0        # guard calls that gave no certified control
+    fallback_steps: int = 0          # steps that applied the re-certified tail of the previous plan
     guard_ms: list[float] = field(default_factory=list)   # wall time of every guard.solve call
     records: list[StepRecord] = field(default_factory=list)
     message: str = ""
@@ -108,14 +110,23 @@ def polyline_distance(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     return np.linalg.norm(P - (a + t[..., None] * ab), axis=-1).min(axis=1)
 
 
-def _guarded_control(platform: Platform, guard, meas, x_ref, res: TrackResult, obs):
+def _guarded_control(platform: Platform, guard, meas, x_ref, res: TrackResult, obs, tail, prior):
     """One guard call and the loop's own re-check: (solution, None) when the control may be applied, else
-    (solution, (status, message)) -- ``error`` when the guard failed or its ``optimal`` is refuted."""
+    (solution, (status, message)) -- ``error`` when the guard failed or its ``optimal`` is refuted.
+
+    Shifted-tail fallback: when the MILP finds no certified control and ``tail`` (the last applied plan's
+    remaining controls, horizon > 1) is not empty, the tail is re-certified from this measurement intersected
+    with the last certified box (``SafetyGuard.recertify``) and used when every one of its boxes passes."""
     from .control.certificate import certify_arrays
 
     sc = platform.scenario
     t0 = time.perf_counter()
     sol = guard.solve(meas.y, meas.eps_y, x_ref if len(x_ref) > 1 else x_ref[0])
+    if sol.status in ("infeasible", "uncertified") and tail is not None and len(tail):
+        kept = guard.recertify(meas.y, meas.eps_y, tail, prior)
+        if kept.ok:
+            sol = kept
+            res.fallback_steps += 1
     res.guard_ms.append((time.perf_counter() - t0) * 1e3)
     if sol.status == "error":
         return sol, (RunStatus.ERROR, f"the guard failed: {sol.message}")
@@ -148,7 +159,8 @@ def _record(k, x, meas, x_ref, u_cmd, u_applied, box: Box, x_next, sol, guard_ms
     many = pred is not None and len(pred) > 1
     return StepRecord(k=k, x=x.tolist(), y=meas.y.tolist(), eps_y=meas.eps_y.tolist(), x_ref=x_ref[0].tolist(),
                       u_cmd=u_cmd.tolist(), u_applied=u_applied.tolist(), box_lower=box.lower.tolist(),
-                      box_upper=box.upper.tolist(), x_next=x_next.tolist(), objective=float(sol.objective),
+                      box_upper=box.upper.tolist(), x_next=x_next.tolist(),
+                      objective=float(sol.objective) if np.isfinite(sol.objective) else None,
                       guard_ms=guard_ms, n_binaries=int(sol.n_binaries),
                       polygon=None if poly is None else [list(p) for p in poly.exterior.coords],
                       pred_lower=[b.lower.tolist() for b in pred] if many else None,
@@ -179,13 +191,14 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
     prior: Box | None = None
     res = TrackResult(min_clearance=platform.clearance(x))
     horizon = int(getattr(guard, "horizon", 1))
+    tail = None   # the remaining controls of the last applied plan (the shifted-tail fallback)
     for k in range(max_steps):
         x_ref = platform.targets(waypoints, prior, horizon)
         if adversary is not None:
             adversary.begin_step(x)   # the adversary knows the true state (rrtguard.adversary)
         for _ in range(retries + 1):
             meas = platform.sensor.measure(x, rng, draw, prior=prior)
-            sol, failure = _guarded_control(platform, guard, meas, x_ref, res, obs)
+            sol, failure = _guarded_control(platform, guard, meas, x_ref, res, obs, tail, prior)
             if failure is None or failure[0] == RunStatus.ERROR:
                 break
             res.infeasible_steps += 1
@@ -195,6 +208,7 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
             res.message = f"step {k}: {tries}({failure[1]})" if tries else f"step {k}: {failure[1]}"
             break
         u_cmd, u_applied, x_next = _move(platform, x, sol, rng, draw, adversary)
+        tail = None if sol.controls is None else sol.controls[1:]
         box: Box = sol.box
         res.records.append(_record(k, x, meas, x_ref, u_cmd, u_applied, box, x_next, sol, res.guard_ms[-1]))
         res.steps = k + 1

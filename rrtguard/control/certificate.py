@@ -32,7 +32,7 @@ import numpy as np
 from ..boxes import Box, as_vector
 from ..model import ReluMLP
 
-__all__ = ["Certificate", "certify", "certify_arrays", "certify_box", "certify_horizon",
+__all__ = ["certify_chain", "Certificate", "certify", "certify_arrays", "certify_box", "certify_horizon",
            "stack_obstacles"]
 
 DEFAULT_MARGIN = 1e-9
@@ -117,7 +117,17 @@ def certify_horizon(model, state_box, control_box, ex, eu, obs_lo, obs_hi, yv, e
     """Certificates of the predicted boxes B_1..B_N: B_1 from the measured box at controls[0] (as
     ``certify_arrays``), B_{i+1} recomputed from the certified B_i at controls[i].  Stops at the first
     failure (the last certificate of the list is then the failing one)."""
-    certs = [certify_arrays(model, state_box, control_box, ex, eu, obs_lo, obs_hi, yv, ey, controls[0], margin)]
+    lo_x = np.maximum(state_box.lower, np.nextafter(yv - ey, -np.inf))
+    hi_x = np.minimum(state_box.upper, np.nextafter(yv + ey, np.inf))
+    if np.any(lo_x > hi_x):
+        return [Certificate(False, None, "the measured box [y - eps_y, y + eps_y] does not meet X", float("nan"))]
+    return certify_chain(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_x, controls, margin)
+
+
+def certify_chain(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_x, controls, margin) -> list:
+    """Certificates of the boxes reached from the state box [lo_x, hi_x] under ``controls`` one after the
+    other (each from the previous certified box); stops at the first failure."""
+    certs = [certify_box(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_x, controls[0], margin)]
     for u in controls[1:]:
         if not certs[-1].ok:
             break

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..boxes import Box, as_vector
 from ..model import ReluMLP
-from .certificate import certify_horizon, stack_obstacles
+from .certificate import certify_chain, certify_horizon, stack_obstacles
 from .formulation import ENCODINGS, MilpSpec, StageData, StepData, assemble
 from .layout_cache import LayoutCache
 from .reach import Reach
@@ -274,6 +274,41 @@ class SafetyGuard:
         ey = as_vector(eps_y, "guard.filter: eps_y", self.n_x, nonneg=True)
         un = as_vector(u_nominal, "guard.filter: u_nominal", self.n_u)
         return self._run(t0, yv, ey, np.zeros((self.horizon, self.n_x)), un)
+
+    def recertify(self, y, eps_y, controls, prior: Box | None = None) -> GuardResult:
+        """Certify a given control sequence (1 to ``horizon`` controls) from this measurement: every predicted
+        box by the same float64 certificate as ``solve``, no MILP.  Status "optimal" with those controls and
+        boxes when all pass, else "uncertified" naming the step.
+
+        ``prior``: a box known to hold the true state (the last step's certified box B_1); the measured box is
+        intersected with it.  The shifted tail of the last plan then passes whenever interval propagation is
+        monotone in its input box (the new input box lies inside B_1, so each new box lies inside the
+        corresponding old one, which passed): a certified continuation for N - 1 steps after any solved step."""
+        t0 = time.perf_counter()
+        yv = as_vector(y, "guard.recertify: y (measurement)", self.n_x)
+        ey = as_vector(eps_y, "guard.recertify: eps_y", self.n_x, nonneg=True)
+        U = np.atleast_2d(np.asarray(controls, dtype=np.float64))
+        if U.ndim != 2 or U.shape[1] != self.n_u or not 1 <= len(U) <= self.horizon or not np.all(np.isfinite(U)):
+            raise ValueError(f"guard.recertify: controls must be 1 to {self.horizon} finite rows of {self.n_u}, "
+                             f"got shape {U.shape}")
+        U = self.control_box.clip_point(U)
+        meas, msg = self._measured_box(yv, ey)
+        if meas is not None and prior is not None:
+            lo, hi = np.maximum(meas[0], prior.lower), np.minimum(meas[1], prior.upper)
+            meas = (lo, hi) if np.all(lo <= hi) else None
+            msg = "the measured box misses the prior box"
+        if meas is None:
+            return self._fail("uncertified", f"guard.recertify: {msg}", t0)
+        certs = certify_chain(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u, self.obs_lo,
+                              self.obs_hi, meas[0], meas[1], U, self.cert_margin)
+        if not certs[-1].ok:
+            return self._fail("uncertified", f"the given controls fail at step {len(certs)} of {len(U)}: "
+                              f"{certs[-1].reason}", t0, cert=certs[-1])
+        total = (time.perf_counter() - t0) * 1e3
+        boxes = [c.box for c in certs]
+        return GuardResult(status=GuardStatus.OPTIMAL, u=U[0], box=boxes[0], build_ms=self.build_ms, solve_ms=total,
+                           overhead_ms=total, certificate=certs[0], controls=U, pred_boxes=boxes,
+                           message="re-certified given controls")
 
     def _solver_for(self, filtering: bool):
         if filtering and self._filter_backend is None:
