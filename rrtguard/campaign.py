@@ -42,6 +42,7 @@ class RunSpec:
     max_steps: int = 3000
     plan_time: float | None = None    # None: the map's / the system's planner time limit
     retries: int = 3
+    horizon: int | None = None        # None: the map's [guard] horizon, else 1
     path: str = ""
 
     @property
@@ -54,7 +55,7 @@ class RunSpec:
 
 
 def make_specs(maps: Iterable, seeds: Iterable[int], modes: Iterable[str], max_steps: int = 3000,
-               plan_time: float | None = None) -> list[RunSpec]:
+               plan_time: float | None = None, horizon: int | None = None) -> list[RunSpec]:
     """Every map x seed x mode, in that order, each key once; unknown modes are a ValueError."""
     modes = list(modes)
     for m in modes:
@@ -66,7 +67,7 @@ def make_specs(maps: Iterable, seeds: Iterable[int], modes: Iterable[str], max_s
         for s in seeds:
             for m in modes:
                 spec = RunSpec(key, int(s), m, int(max_steps), None if plan_time is None else float(plan_time),
-                               path=path)
+                               path=path, horizon=horizon)
                 specs.setdefault(spec.key, spec)
     return list(specs.values())
 
@@ -107,7 +108,7 @@ def run_one(spec: RunSpec) -> dict:
     """Plan with ``spec.seed``, track with ``spec.mode``; return the run's record (never raises for a run's
     own failure: a planner failure is status ``no_plan``, an unexpected exception status ``error``)."""
     t_wall = time.perf_counter()
-    rec = {"map": spec.map, "seed": spec.seed, "mode": spec.mode, "max_steps": spec.max_steps,
+    rec = {"map": spec.map, "seed": spec.seed, "mode": spec.mode, "max_steps": spec.max_steps, "horizon": spec.horizon,
            "status": "error", "reached": False, "steps": 0, "collisions": 0, "box_escapes": 0,
            "infeasible_steps": 0, "min_clearance": None, "guard_ms": None, "guard_ms_samples": [],
            "message": "", "plan_s": 0.0, "plan_cached": False, "path_waypoints": 0, "wall_s": 0.0,
@@ -138,8 +139,9 @@ def run_one(spec: RunSpec) -> dict:
             from .adversary import Adversary
 
             adversary = Adversary(platform)
+        guard = platform.make_guard(**({} if spec.horizon is None else {"horizon": spec.horizon}))
         tr = track(platform, result.reference, seed=spec.seed, disturbance=spec.mode, max_steps=spec.max_steps,
-                   retries=spec.retries, adversary=adversary)
+                   retries=spec.retries, adversary=adversary, guard=guard)
         st = tr.guard_ms_stats()
         clearance = tr.min_clearance  # the car: its body's distance to the obstacles
         rec["clearance_of"] = platform.clearance_of
@@ -406,7 +408,8 @@ def _dask(todo: list[RunSpec], scheduler: str | None, client) -> Iterator[dict]:
 
 
 def run_campaign(maps, seeds, modes, out, *, workers: int = 1, scheduler: str | None = None, client=None,
-                 max_steps: int = 3000, plan_time: float | None = None, progress: bool = True,
+                 max_steps: int = 3000, plan_time: float | None = None, horizon: int | None = None,
+                 progress: bool = True,
                  on_record: Callable[[dict], None] | None = None) -> dict:
     """Run every map x seed x mode not already in ``out/runs.jsonl``; write campaign.json and campaign.png.
 
@@ -414,10 +417,12 @@ def run_campaign(maps, seeds, modes, out, *, workers: int = 1, scheduler: str | 
     ``client`` (a ``dask.distributed.Client``) runs on Dask instead.  Returns the aggregate (also in
     campaign.json) with ``executed`` (runs done now) and ``skipped`` (already finished) added.
     """
-    specs = make_specs(maps, seeds, modes, max_steps, plan_time)
+    specs = make_specs(maps, seeds, modes, max_steps, plan_time, horizon)
     out = Path(out)
     log = RunLog(out / "runs.jsonl")
-    done = {k: r for k, r in latest_by_key(log.read()).items() if r.get("max_steps") == max_steps}
+    # a record made with another step limit or horizon does not count
+    done = {k: r for k, r in latest_by_key(log.read()).items()
+            if r.get("max_steps") == max_steps and r.get("horizon") == horizon}
     out.mkdir(parents=True, exist_ok=True)
     log.repair()
     todo = [s for s in specs if s.key not in done]
@@ -457,7 +462,7 @@ def run_campaign(maps, seeds, modes, out, *, workers: int = 1, scheduler: str | 
                              f"process pool x{workers}" if workers > 1 else "in-process"),
                    arguments={"maps": sorted({s.map for s in specs}), "seeds": sorted({s.seed for s in specs}),
                               "modes": list(dict.fromkeys(s.mode for s in specs)), "max_steps": max_steps,
-                              "plan_time": plan_time})
+                              "plan_time": plan_time, "horizon": horizon})
     tmp = out / ".campaign.json.tmp"
     tmp.write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
     os.replace(tmp, out / "campaign.json")

@@ -73,7 +73,7 @@ def _load_inputs(args):
             if "eps_x" in extras:
                 eps_x = as_vector(extras["eps_x"], f"{args.model}: eps_x", n_x, nonneg=True)
         overrides = {"time_limit": args.plan_time}
-        return make_platform(scenario, model, eps_x, planner=overrides)
+        return make_platform(scenario, model, eps_x, planner=overrides, horizon=args.horizon)
     except ValueError as exc:
         raise InputError(str(exc)) from None
 
@@ -175,6 +175,8 @@ def _modes(text: str) -> list[str]:
 def _check_plan_time(args) -> None:
     if args.plan_time is not None and not (args.plan_time > 0 and np.isfinite(args.plan_time)):
         raise InputError(f"--plan-time must be a finite number > 0, got {args.plan_time}")
+    if getattr(args, "horizon", None) is not None and args.horizon < 1:
+        raise InputError(f"--horizon must be an integer >= 1, got {args.horizon}")
 
 
 def cmd_campaign(args) -> int:
@@ -189,7 +191,7 @@ def cmd_campaign(args) -> int:
     _check_plan_time(args)
     for m in args.maps:  # every map is checked before anything runs or is written
         try:
-            make_platform(load_scenario(m), planner={"time_limit": args.plan_time})
+            make_platform(load_scenario(m), planner={"time_limit": args.plan_time}, horizon=args.horizon)
         except ValueError as exc:
             raise InputError(str(exc)) from None
     out = Path(args.out)
@@ -214,7 +216,8 @@ def cmd_campaign(args) -> int:
     previous = signal.signal(signal.SIGTERM, _term) if main_thread else None
     try:
         s = run_campaign(args.maps, range(args.seeds), modes, out, workers=args.workers, scheduler=args.scheduler,
-                         max_steps=args.max_steps, plan_time=args.plan_time, progress=not args.quiet)
+                         max_steps=args.max_steps, plan_time=args.plan_time, horizon=args.horizon,
+                         progress=not args.quiet)
     finally:
         if main_thread:
             signal.signal(signal.SIGTERM, previous)
@@ -295,6 +298,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "sizes are checked against the map")
     pt.add_argument("--plan-time", type=float, metavar="S",
                     help="planner time limit in seconds (default: the map's [planner] time_limit, else the system's)")
+    pt.add_argument("--horizon", type=int, metavar="N",
+                    help="the guard's horizon: N predicted boxes, each inside X and off every obstacle, one control "
+                         "applied per step (default: the map's [guard] horizon, else 1 = the paper's eq. (mip))")
     pt.set_defaults(func=cmd_plan_and_track)
 
     tr = sub.add_parser("train", help="train the car's 8-4 ReLU network and bound its error eps_x",
@@ -326,6 +332,8 @@ def build_parser() -> argparse.ArgumentParser:
     ca.add_argument("--max-steps", type=int, default=3000, metavar="N", help="step limit per run (default 3000)")
     ca.add_argument("--plan-time", type=float, metavar="S",
                     help="planner time limit per run (default: the map's [planner] time_limit, else the system's)")
+    ca.add_argument("--horizon", type=int, metavar="N",
+                    help="the guard's horizon for every run (default: each map's [guard] horizon, else 1)")
     ca.set_defaults(func=cmd_campaign)
     return p
 

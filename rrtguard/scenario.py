@@ -40,6 +40,7 @@ class Scenario:
     obstacles: list[Box] = field(default_factory=list)   # planar (x, y) boxes, clipped to X
     beacons: np.ndarray | None = None                    # (K, 2) beacon positions for the car, or None
     planner: dict = field(default_factory=dict)          # optional [planner] options (see PLANNER_KEYS)
+    guard: dict = field(default_factory=dict)            # optional [guard] options (see GUARD_KEYS)
 
     @property
     def name(self) -> str:
@@ -78,6 +79,7 @@ _TABLES = {  # top-level name -> (kind, allowed keys); kind "table", "array" (of
     "obstacles": ("array", {"lower", "upper"}),
     "beacons": ("array", {"position"}),
     "planner": ("table", set(PLANNER_KEYS)),
+    "guard": ("table", {"horizon"}),
 }
 
 
@@ -275,6 +277,15 @@ def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None) -> 
     for k, v in (t or {}).items():
         planner[k] = _setting(ctx, f"[planner] {k}", k, v)
 
+    # -- [guard] (optional: horizon = the number of predicted boxes N of the guard, an integer >= 1)
+    guard = {}
+    t = _table(ctx, doc, "guard", False)
+    if t and "horizon" in t:
+        h = t["horizon"]
+        if isinstance(h, bool) or not isinstance(h, int) or h < 1:
+            raise ctx.err("[guard] horizon", f"must be an integer >= 1, got {_fmt(h)}")
+        guard["horizon"] = int(h)
+
     return Scenario(path=Path(path) if path is not None else None, system=system, state_box=xs, control_box=us,
                     eps_x=eps["eps_x"], eps_y=eps["eps_y"], eps_u=eps["eps_u"], start=start, goal=goal,
-                    obstacles=obstacles, beacons=beacons, planner=planner)
+                    obstacles=obstacles, beacons=beacons, planner=planner, guard=guard)

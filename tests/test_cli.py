@@ -98,3 +98,22 @@ def test_bad_arguments_exit_2(tmp_path):
     assert main(["plan-and-track", str(ROBOT_MAZE), "--max-steps", "0", "--out", str(tmp_path / "o")]) == 2
     code, _, stderr = run_cli("plan-and-track", str(ROBOT_MAZE), "--disturbance", "gale")
     assert code == 2 and "gale" in stderr
+
+
+@pytest.mark.parametrize("value", ["0", "-2", "2.5", "three"])
+def test_bad_horizon_flag_is_one_line_exit_2(tmp_path, value):
+    out = tmp_path / "never"
+    code, stdout, stderr = run_cli("plan-and-track", str(ROBOT_MAZE), "--out", out, "--horizon", value)
+    assert code == 2, stderr
+    assert "--horizon" in stderr and len(stderr.strip().splitlines()) == 1, stderr
+    assert not out.exists()
+
+
+def test_map_horizon_sets_the_guard(tmp_path):
+    from rrtguard.systems import load_scenario, make_platform
+
+    p = tmp_path / "h.toml"
+    p.write_text(ROBOT_MAZE.read_text() + "\n[guard]\nhorizon = 3\n")
+    pf = make_platform(load_scenario(p))
+    assert pf.horizon == 3 and pf.make_guard().horizon == 3
+    assert make_platform(load_scenario(p), horizon=2).make_guard().horizon == 2   # the flag wins

@@ -78,8 +78,12 @@ class Platform:
     body = None
 
     def __init__(self, scenario: Scenario, model: ReluMLP | None = None, eps_x=None, *,
-                 planner: dict | None = None, encoding: str = "fast"):
+                 planner: dict | None = None, encoding: str = "fast", horizon: int | None = None):
         self.scenario = scenario
+        #: the guard's horizon N: the argument, else the map's [guard] horizon, else 1 (eq. (mip) exactly)
+        self.horizon = int(horizon if horizon is not None else scenario.guard.get("horizon", 1))
+        if self.horizon < 1:
+            raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
         self.plane_dims = (0, 1)
         self.planner_settings = self.default_settings().resolve(scenario.planner, **(planner or {}))
         self.model, self.eps_x = self._model_and_eps(model, eps_x)
@@ -137,6 +141,7 @@ class Platform:
         from ..control.guard import SafetyGuard
 
         sc = self.scenario
+        kw.setdefault("horizon", self.horizon)
         return SafetyGuard(self.model, state_box=sc.state_box, control_box=sc.control_box, eps_x=self.eps_x,
                            eps_u=self.eps_u, obstacles=self.guard_obstacles, encoding=kw.pop("encoding", self.encoding),
                            weights=self.weights, **kw)
