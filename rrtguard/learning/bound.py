@@ -106,6 +106,35 @@ def _corners(clo: np.ndarray, chi: np.ndarray):
         yield pick, np.where(pick, chi, clo)
 
 
+def _stable_cell_bound(model, kinematics, slo, shi, Hdiag):
+    """Step (2) of ``bound_eps_x`` on cells where the net is affine: max vertex error + interpolation error;
+    returns (cell bounds, vertex maxima), each (cells, 3)."""
+    cmax = np.zeros((slo.shape[0], 3))
+    for _, pts in _corners(slo, shi):
+        cmax = np.maximum(cmax, pointwise_error(model, kinematics, pts))
+    return cmax + ((shi - slo) ** 2) @ Hdiag.T / 8.0, cmax
+
+
+def _mean_value_bound(model, kinematics, clo, chi, pre, Jg, H):
+    """Step (3) of ``bound_eps_x`` on cells still unstable: |e(c)| + sum_j max|D_ij| r_j, shape (cells, 3)."""
+    c, r = 0.5 * (clo + chi), 0.5 * (chi - clo)
+    nlo, nhi = _interval_jacobian(model, pre, [2, 3, 4])
+    nlo[:, 2, 0] -= 1.0    # f~_theta = theta + ...: remove the identity to compare with g
+    nhi[:, 2, 0] -= 1.0
+    gc = Jg(c)
+    gr = np.einsum("ijk,nk->nij", H, r)
+    dlo, dhi = gc - gr - nhi, gc + gr - nlo
+    slope = np.maximum(np.abs(dlo), np.abs(dhi))
+    return pointwise_error(model, kinematics, c) + np.einsum("nij,nj->ni", slope, r)
+
+
+def _halve(clo, chi):
+    """Every cell halved along every axis (8 children each)."""
+    mid = 0.5 * (clo + chi)
+    kids = [(np.where(p, mid, clo), np.where(p, chi, mid)) for p, _ in _corners(clo, chi)]
+    return np.concatenate([a for a, _ in kids]), np.concatenate([b for _, b in kids])
+
+
 def bound_eps_x(model: ReluMLP, kinematics, grid=(512, 16, 256), max_depth: int = 2,
                 X: Box | None = None, U: Box | None = None, margin: float = 1e-9,
                 progress: bool = False) -> tuple[np.ndarray, dict]:
@@ -164,13 +193,9 @@ def bound_eps_x(model: ReluMLP, kinematics, grid=(512, 16, 256), max_depth: int 
             for plo, phi in pre:
                 stable &= np.all((plo >= 0) | (phi <= 0), axis=1)
             if np.any(stable):
-                slo, shi = clo[stable], chi[stable]
-                stats["stable_cells"] += slo.shape[0]
-                cmax = np.zeros((slo.shape[0], 3))
-                for _, pts in _corners(slo, shi):
-                    cmax = np.maximum(cmax, pointwise_error(model, kinematics, pts))
+                stats["stable_cells"] += int(stable.sum())
+                cell, cmax = _stable_cell_bound(model, kinematics, clo[stable], chi[stable], Hdiag)
                 vertex_max = np.maximum(vertex_max, cmax.max(axis=0))
-                cell = cmax + ((shi - slo) ** 2) @ Hdiag.T / 8.0
                 bound = np.maximum(bound, cell.max(axis=0))
             unst = ~stable
             if not np.any(unst):
@@ -178,20 +203,9 @@ def bound_eps_x(model: ReluMLP, kinematics, grid=(512, 16, 256), max_depth: int 
             clo, chi = clo[unst], chi[unst]
             if depth == max_depth:
                 stats["mean_value_cells"] += clo.shape[0]
-                c, r = 0.5 * (clo + chi), 0.5 * (chi - clo)
-                nlo, nhi = _interval_jacobian(model, [(p[0][unst], p[1][unst]) for p in pre], [2, 3, 4])
-                nlo[:, 2, 0] -= 1.0    # f~_theta = theta + ...: remove the identity to compare with g
-                nhi[:, 2, 0] -= 1.0
-                gc = Jg(c)
-                gr = np.einsum("ijk,nk->nij", H, r)
-                dlo, dhi = gc - gr - nhi, gc + gr - nlo
-                slope = np.maximum(np.abs(dlo), np.abs(dhi))
-                cell = pointwise_error(model, kinematics, c) + np.einsum("nij,nj->ni", slope, r)
+                cell = _mean_value_bound(model, kinematics, clo, chi, [(p[0][unst], p[1][unst]) for p in pre], Jg, H)
                 bound = np.maximum(bound, cell.max(axis=0))
                 break
-            mid = 0.5 * (clo + chi)
-            kids = [(np.where(p, mid, clo), np.where(p, chi, mid)) for p, _ in _corners(clo, chi)]
-            clo = np.concatenate([a for a, _ in kids])
-            chi = np.concatenate([b for _, b in kids])
+            clo, chi = _halve(clo, chi)
     eps = bound + margin
     return eps, {**stats, "vertex_max": vertex_max, "grid": tuple(int(g) for g in grid), "max_depth": max_depth}
