@@ -84,6 +84,22 @@ def test_optimal_against_grid(seed, hidden, n_obs, enc):
         assert r.objective <= best + 1e-6, (r.objective, best)
 
 
+# Found by test_optimal_against_grid: HiGHS 1.16 (tolerances 1e-9) proved these feasible ``paper`` MILPs
+# "infeasible" at the root node (the model is valid: with u fixed at the fast optimum it solves, and so
+# does it with presolve off or another random seed); the backend re-checks such claims.
+@pytest.mark.parametrize("seed, hidden, n_obs", [(21072, (5, 5), 1), (913817, (3,), 4)])
+def test_paper_false_infeasible_regression(seed, hidden, n_obs):
+    p = random_problem(seed, 2, hidden, n_obs)
+    fast = make_guard(p, encoding="fast").solve(p["y"], p["eps_y"], p["x_ref"])
+    g = make_guard(p, encoding="paper")
+    r = g.solve(p["y"], p["eps_y"], p["x_ref"])
+    best, n_safe = _grid_best(p, g)
+    assert best is not None and n_safe > 0
+    assert r.status == "optimal", f"grid found {n_safe} safe controls, guard said {r.status}: {r.message}"
+    assert r.objective <= best + 1e-6, (r.objective, best)
+    assert abs(r.objective - fast.objective) < 1e-6, (r.objective, fast.objective)
+
+
 def test_robot_net_step_moves_toward_reference():
     X = Box([-1, -1], [10, 10])
     U = Box([-0.25, -0.25], [0.25, 0.25])
