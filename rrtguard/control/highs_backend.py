@@ -109,9 +109,18 @@ class HighsBackend:
         if st == hp.HighsStatus.kError:
             return SolveOutcome("error", message="HiGHS rejected the model")
         t0 = time.perf_counter()
-        st = h.run()
-        solver_ms = (time.perf_counter() - t0) * 1e3
+        h.run()
         ms = h.getModelStatus()
+        if ms in self._infeasible or ms == self._maybe_inf:
+            # HiGHS at tolerance 1e-9 can prove a feasible MILP infeasible (its propagation and conflicts
+            # prune a valid region; tests/test_guard.py, paper regression; cf. ERGO-Code/HiGHS#3258). No
+            # certificate checks that claim, so re-check it once on another search path (presolve off).
+            h.setOptionValue("presolve", "off")
+            h.clearSolver()
+            h.run()
+            ms = h.getModelStatus()
+            h.setOptionValue("presolve", "choose")
+        solver_ms = (time.perf_counter() - t0) * 1e3
         if ms == self._ok:
             z = np.array(h.getSolution().col_value)
             return SolveOutcome("optimal", z, h.getObjectiveValue(), solver_ms)  # = info.objective_function_value
