@@ -22,7 +22,8 @@ from rrtguard.systems import load_scenario
 
 
 def ompl_rrt(sc, clearance: float, time_limit: float, goal_bias: float = 0.05):
-    from ompl import base as ob, control as oc
+    from ompl import base as ob
+    from ompl import control as oc
 
     safe = SafeSet(sc.state_box, sc.obstacles, clearance)
     space = ob.RealVectorStateSpace(2)

@@ -6,7 +6,7 @@ certified next-state box [x_lo, x_hi] are all boxes.  Plain numpy; no solver is 
 """
 from __future__ import annotations
 
-from typing import Iterable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -60,17 +60,11 @@ class Box:
 
     # -- constructors ---------------------------------------------------------------------
     @classmethod
-    def from_center(cls, center, half_width, name: str = "box") -> "Box":
+    def from_center(cls, center, half_width, name: str = "box") -> Box:
         c = as_vector(center, f"{name}.center")
         r = as_vector(half_width, f"{name}.half_width", c.size, nonneg=True)
         lo, hi = outward(c - r, c + r)
         return cls(lo, hi, name)
-
-    @classmethod
-    def hull(cls, points) -> "Box":
-        """Smallest box holding every row of ``points``."""
-        p = np.atleast_2d(np.asarray(points, dtype=np.float64))
-        return cls(p.min(axis=0), p.max(axis=0))
 
     # -- basic properties -----------------------------------------------------------------
     @property
@@ -89,7 +83,7 @@ class Box:
     def width(self) -> np.ndarray:
         return self.upper - self.lower
 
-    def project(self, dims: Sequence[int]) -> "Box":
+    def project(self, dims: Sequence[int]) -> Box:
         d = list(dims)
         return Box(self.lower[d], self.upper[d])
 
@@ -103,7 +97,7 @@ class Box:
         return rng.uniform(self.lower, self.upper, size=(n, self.dim))
 
     # -- set relations --------------------------------------------------------------------
-    def _check_dim(self, other: "Box") -> None:
+    def _check_dim(self, other: Box) -> None:
         if other.dim != self.dim:
             raise ValueError(f"box dimensions differ: {self.dim} vs {other.dim}")
 
@@ -113,39 +107,32 @@ class Box:
         inside = (p >= self.lower - tol) & (p <= self.upper + tol)
         return bool(np.all(inside)) if p.ndim == 1 else np.all(inside, axis=-1)
 
-    def contains_box(self, other: "Box", margin: float = 0.0) -> bool:
+    def contains_box(self, other: Box, margin: float = 0.0) -> bool:
         """``other`` lies inside this box shrunk by ``margin`` on every side."""
         self._check_dim(other)
         return bool(np.all(other.lower >= self.lower + margin) and np.all(other.upper <= self.upper - margin))
 
-    def separation(self, other: "Box") -> float:
+    def separation(self, other: Box) -> float:
         """Largest per-axis gap between the two boxes; > 0 iff the closed boxes are disjoint."""
         self._check_dim(other)
         gaps = np.maximum(other.lower - self.upper, self.lower - other.upper)
         return float(np.max(gaps))
 
-    def is_disjoint(self, other: "Box", margin: float = 0.0) -> bool:
+    def is_disjoint(self, other: Box, margin: float = 0.0) -> bool:
         """Closed boxes with a gap strictly larger than ``margin`` along some axis."""
         return self.separation(other) > margin
 
-    def intersects(self, other: "Box") -> bool:
-        return not self.is_disjoint(other)
-
-    def intersect(self, other: "Box") -> "Box | None":
+    def intersect(self, other: Box) -> Box | None:
         """The intersection box, or None when the closed boxes do not meet."""
         self._check_dim(other)
         lo = np.maximum(self.lower, other.lower)
         hi = np.minimum(self.upper, other.upper)
         return None if np.any(lo > hi) else Box(lo, hi)
 
-    def clip(self, bounds: "Box") -> "Box | None":
-        """This box clipped to ``bounds`` (None when they do not meet)."""
-        return self.intersect(bounds)
-
     def clip_point(self, point) -> np.ndarray:
         return np.clip(np.asarray(point, dtype=np.float64), self.lower, self.upper)
 
-    def grow(self, eps) -> "Box":
+    def grow(self, eps) -> Box:
         """Minkowski sum with the hypercube [-eps, eps], rounded outward."""
         e = as_vector(eps, "eps", self.dim, nonneg=True)
         lo, hi = outward(self.lower - e, self.upper + e)
@@ -169,20 +156,9 @@ class Box:
     def __hash__(self):
         return hash((self.lower.tobytes(), self.upper.tobytes()))
 
-    def allclose(self, other: "Box", atol: float = 1e-9) -> bool:
+    def allclose(self, other: Box, atol: float = 1e-9) -> bool:
         return other.dim == self.dim and np.allclose(self.lower, other.lower, atol=atol, rtol=0) and np.allclose(
             self.upper, other.upper, atol=atol, rtol=0)
 
     def __repr__(self) -> str:
         return f"Box({self.lower.tolist()}, {self.upper.tolist()})"
-
-    def to_dict(self) -> dict:
-        return {"lower": self.lower.tolist(), "upper": self.upper.tolist()}
-
-
-def stack(boxes: Iterable[Box]) -> tuple[np.ndarray, np.ndarray]:
-    """(lowers, uppers) as two (N, n) arrays; (0, n) arrays are not possible without a dim, so N >= 0 rows."""
-    bs = list(boxes)
-    if not bs:
-        return np.zeros((0, 0)), np.zeros((0, 0))
-    return np.stack([b.lower for b in bs]), np.stack([b.upper for b in bs])

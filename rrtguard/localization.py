@@ -111,7 +111,7 @@ class BeaconLocalizer:
         return c[None, :] + rad * np.stack([np.cos(t), np.sin(t)], axis=1)
 
     @classmethod
-    def default_for(cls, scenario, **kw) -> "BeaconLocalizer":
+    def default_for(cls, scenario, **kw) -> BeaconLocalizer:
         """Beacons from ``scenario.beacons``, or the default ring around its plane box; heading range from X."""
         beacons = scenario.beacons if scenario.beacons is not None else cls.default_beacons(scenario.plane_box)
         kw.setdefault("theta_range", (float(scenario.state_box.lower[2]), float(scenario.state_box.upper[2])))
@@ -164,7 +164,8 @@ class BeaconLocalizer:
 
     def localize(self, ranges, bearings, prior: Box | None = None) -> Measurement:
         """P_xy, P_theta and the box measurement from given ranges and bearings (one per beacon)."""
-        from shapely.geometry import Point, box as sbox
+        from shapely.geometry import Point
+        from shapely.geometry import box as sbox
 
         ranges = np.asarray(ranges, dtype=np.float64)
         bearings = np.asarray(bearings, dtype=np.float64)

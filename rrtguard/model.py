@@ -9,9 +9,9 @@ conversion functions.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -159,7 +159,7 @@ class ReluMLP:
         tmp.replace(path)
 
     @classmethod
-    def load(cls, path) -> "ReluMLP":
+    def load(cls, path) -> ReluMLP:
         """Read an .npz holding ``W0, b0, W1, b1, ...``; errors name the file and the array.
 
         ``rrtguard.io.load_model`` reads .npz, torch (.pt/.pth) and ONNX files by suffix."""
@@ -167,7 +167,7 @@ class ReluMLP:
         return model
 
     @classmethod
-    def load_with_extras(cls, path) -> tuple["ReluMLP", dict[str, np.ndarray]]:
+    def load_with_extras(cls, path) -> tuple[ReluMLP, dict[str, np.ndarray]]:
         path = Path(path)
         try:
             data = np.load(path, allow_pickle=False)
@@ -192,7 +192,7 @@ class ReluMLP:
 
     # -- torch ----------------------------------------------------------------------------
     @classmethod
-    def from_torch(cls, seq, name: str = "torch model") -> "ReluMLP":
+    def from_torch(cls, seq, name: str = "torch model") -> ReluMLP:
         """From a ``torch.nn.Sequential`` of Linear and ReLU layers (Linear, ReLU, ..., Linear)."""
         import torch.nn as nn
 

@@ -1,7 +1,8 @@
 """The car body and the heading-binned obstacle growth (rrtguard.body): soundness against shapely."""
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from shapely.geometry import box as sbox
 
 from rrtguard.body import CarBody, guard_obstacles, rotated_extent

@@ -8,6 +8,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from conftest import map_text
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -18,7 +19,6 @@ from rrtguard.cli import main
 from rrtguard.scenario import Scenario
 from rrtguard.systems import make_platform
 from rrtguard.tracking import track
-from conftest import map_text
 
 SMALL_MAP = map_text("small_room.toml")
 
@@ -168,7 +168,6 @@ def _margin_to_boundary(r):
 
 
 def test_adversary_drives_the_true_state_onto_the_certified_box(small_map):
-    from rrtguard.planning.rrt import plan
     from rrtguard.systems import load_scenario
 
     sc = load_scenario(small_map)

@@ -6,19 +6,17 @@ import sys
 
 import numpy as np
 import pytest
-from shapely.geometry import Polygon, box as sbox
+from conftest import CAR_MAZE
+from shapely.geometry import Polygon
+from shapely.geometry import box as sbox
 
 from rrtguard.boxes import Box
-from rrtguard.systems import load_scenario
-from rrtguard.systems import make_platform
+from rrtguard.systems import load_scenario, make_platform
 from rrtguard.tracking import track
-from conftest import CAR_MAZE
-
 
 
 @pytest.fixture(scope="module", params=[0, 1])
 def car_plan(request):
-    from rrtguard.planning.rrt import plan
 
     sc = load_scenario(CAR_MAZE)
     setup = make_platform(sc)
@@ -51,7 +49,7 @@ def test_car_maze_closed_loop(car_plan, mode):
 
 def test_car_cli_summary_has_body_outline(tmp_path):
     out = tmp_path / "car"
-    p = subprocess.run([sys.executable, "-m", "rrtguard", "--quiet", "plan-and-track", CAR_MAZE, "--out", str(out),
+    p = subprocess.run([sys.executable, "-m", "rrtguard", "--quiet", "plan-and-track", str(CAR_MAZE), "--out", str(out),
                         "--seed", "3"], capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     summary = json.loads((out / "summary.json").read_text())
@@ -63,3 +61,14 @@ def test_car_cli_summary_has_body_outline(tmp_path):
 
     _, extras = ReluMLP.load_with_extras(out / "model.npz")
     assert extras["eps_x"].shape == (3,) and np.all(extras["eps_x"] > 0)
+
+
+def test_small_car_campaign_always_arrives(tmp_path):
+    """Issue 11: a small campaign on the bundled car maze, with the planner's defaults: every run reaches the goal,
+    none collides or leaves its certified box (the adversarial mode; test_car_maze_closed_loop covers the others)."""
+    from rrtguard.campaign import run_campaign
+
+    s = run_campaign([CAR_MAZE], [0, 1], ["adversarial"], tmp_path / "camp", workers=1, progress=False)
+    assert s["runs"] == 2 and s["reached"] == 2, s["not_reached"]
+    assert s["collisions"] == 0 and s["box_escapes"] == 0 and s["errors"] == 0
+    assert s["tracking_error_mean"] is not None and s["tracking_error_mean"] < 1.0

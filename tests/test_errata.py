@@ -1,11 +1,10 @@
 """The paper's errata, each built in its corrected form (README, 'Errata in the paper')."""
 import numpy as np
+from conftest import ROBOT_MAZE
 
 from rrtguard import Box, ReluMLP, SafetyGuard
 from rrtguard.model import robot_net
-from rrtguard.systems import load_scenario
-from rrtguard.systems import CarKinematics
-from conftest import ROBOT_MAZE
+from rrtguard.systems import CarKinematics, load_scenario
 
 X = Box([-1, -1], [10, 10])
 U = Box([-0.25, -0.25], [0.25, 0.25])

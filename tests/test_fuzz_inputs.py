@@ -12,6 +12,7 @@ import tomllib
 
 import numpy as np
 import pytest
+from conftest import map_text
 from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
@@ -19,7 +20,6 @@ from rrtguard.cli import main
 from rrtguard.model import ReluMLP, robot_net
 from rrtguard.scenario import Scenario
 from rrtguard.systems import load_scenario
-from conftest import map_text
 
 SMALL_MAP = map_text("small_room.toml")
 BASE = tomllib.loads(SMALL_MAP)

@@ -3,19 +3,18 @@ from __future__ import annotations
 
 import itertools
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from conftest import CAR_MAZE, ROBOT_MAZE, map_text
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from rrtguard.boxes import Box
 from rrtguard.model import robot_net
 from rrtguard.planning import PlanningError, PlanResult, dijkstra_path, edge_weights_l1, tree_path
 from rrtguard.planning.rrt import ReachTree, SafeSet, control_grid
 from rrtguard.systems import CarPlatform, load_scenario, make_platform
-from conftest import CAR_MAZE, ROBOT_MAZE, map_text
-
 
 
 def plan(sc, model, seed=0, **kw):
@@ -144,7 +143,8 @@ def test_plan_json_round_trip_and_plot(tmp_path):
 
 def _ompl_setup(X: Box, U: Box, obstacles):
     """A bare oc.SimpleSetup for the robot net, as plan() builds it, and its ReachTree."""
-    from ompl import base as ob, control as oc
+    from ompl import base as ob
+    from ompl import control as oc
 
     model = robot_net()
     space = ob.RealVectorStateSpace(2)

@@ -3,17 +3,16 @@ from __future__ import annotations
 
 import re
 import string
-from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from conftest import CAR_MAZE, ROBOT_MAZE, map_text, write_map
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from rrtguard.boxes import Box
 from rrtguard.scenario import Scenario, ScenarioError
 from rrtguard.systems import load_scenario
-from conftest import CAR_MAZE, ROBOT_MAZE, map_text, write_map
-
 
 BASE = map_text("scenario_robot.toml")
 

@@ -1,19 +1,16 @@
 """The closed loop (issue 4): goal reached, no collision, every true next state inside its certified box."""
 import numpy as np
 import pytest
+from conftest import ROBOT_MAZE
 
 from rrtguard.boxes import Box
 from rrtguard.scenario import Scenario
-from rrtguard.systems import load_scenario
-from rrtguard.systems import make_platform
+from rrtguard.systems import load_scenario, make_platform
 from rrtguard.tracking import track
-from conftest import ROBOT_MAZE
-
 
 
 @pytest.fixture(scope="module")
 def robot_plan():
-    from rrtguard.planning.rrt import plan
 
     sc = load_scenario(ROBOT_MAZE)
     setup = make_platform(sc)
@@ -82,7 +79,7 @@ def test_wide_enough_corridor_is_tracked():
 
 def test_closed_route_never_collides():
     """The only route is walled off: the planner fails cleanly or the loop ends without a collision."""
-    from rrtguard.planning.rrt import PlanningError, plan
+    from rrtguard.planning.rrt import PlanningError
 
     sc = _corridor_scenario(0.6)
     wall = Box([-1, 5.0], [10, 5.5])

@@ -1,14 +1,23 @@
 """The car's learned 8-4 net (rrtguard.learning): training end to end, folding, and the rigorous eps_x bound."""
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from rrtguard.boxes import Box
+from rrtguard.learning import (
+    bound_eps_x,
+    car_domain,
+    empirical_error,
+    load_car_model,
+    load_shipped_car_model,
+    save_car_model,
+    shipped_car_eps_x,
+    train_car_model,
+)
+from rrtguard.learning.car_model import _PASS_OFFSET, _fold
 from rrtguard.model import ReluMLP
 from rrtguard.systems import CarKinematics
-from rrtguard.learning import (bound_eps_x, car_domain, empirical_error, load_car_model, load_shipped_car_model,
-                               save_car_model, shipped_car_eps_x, train_car_model)
-from rrtguard.learning.car_model import _PASS_OFFSET, _fold
 
 CAR = CarKinematics()
 X_PAPER = Box([-50.0, -50.0, -np.pi], [50.0, 50.0, np.pi])

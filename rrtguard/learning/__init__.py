@@ -2,8 +2,14 @@
 training (``training``; torch is imported inside ``train_car_model`` only) and the rigorous error bound
 eps_x (``bound``).  Nothing here imports a system: the car's true kinematics are an argument."""
 from .bound import bound_eps_x, empirical_error
-from .car_model import (SHIPPED_MODEL, car_domain, load_car_model, load_shipped_car_model, save_car_model,
-                        shipped_car_eps_x)
+from .car_model import (
+                        SHIPPED_MODEL,
+                        car_domain,
+                        load_car_model,
+                        load_shipped_car_model,
+                        save_car_model,
+                        shipped_car_eps_x,
+)
 from .training import PAPER_EPS_X, TrainResult, train_car_model
 
 __all__ = ["SHIPPED_MODEL", "PAPER_EPS_X", "TrainResult", "car_domain", "train_car_model", "save_car_model",

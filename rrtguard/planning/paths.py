@@ -5,7 +5,7 @@ its unique route, but the functions work on any directed graph (parallel edges k
 """
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -38,7 +38,7 @@ class PlannerSettings:
                       in_map=False)
     grid: int = _opt(5, "count", "controls per dimension of the reachable-point grid over U", in_map=False)
 
-    def resolve(self, table: dict | None = None, **overrides) -> "PlannerSettings":
+    def resolve(self, table: dict | None = None, **overrides) -> PlannerSettings:
         """These settings with a map's (already validated) ``[planner]`` table, then the given overrides laid
         over them; an override of ``None`` is "not given"."""
         given = {k: v for k, v in overrides.items() if v is not None}
