@@ -56,7 +56,7 @@ def draw_obstacles(ax, scenario, label: str = "obstacle", **style) -> None:
 
 def draw_task(ax, scenario) -> None:
     """Start x_0 and goal x_g markers (and the beacons, when the map has them)."""
-    s, g = scenario.start, scenario.goal
+    s, g = np.asarray(scenario.start)[list(getattr(scenario, "plane", (0, 1)))], scenario.goal
     ax.plot(s[0], s[1], marker="o", ms=10, color="#2a9d8f", mec="black", ls="none", label="start $x_0$", zorder=6)
     ax.plot(g[0], g[1], marker="*", ms=15, color="#e63946", mec="black", ls="none", label="goal $x_g$", zorder=6)
     if scenario.beacons is not None:
@@ -64,18 +64,19 @@ def draw_task(ax, scenario) -> None:
         ax.plot(b[:, 0], b[:, 1], marker="^", ms=7, color="#6a4c93", ls="none", label="beacon", zorder=5)
 
 
-def draw_tree(ax, plan, color: str = "#8aa1b1", lw: float = 0.5) -> None:
-    """The tree's edges as one line collection."""
+def draw_tree(ax, plan, color: str = "#8aa1b1", lw: float = 0.5, dims=(0, 1)) -> None:
+    """The tree's edges as one line collection (in the plane ``dims``)."""
     from matplotlib.collections import LineCollection
 
     if len(plan.edges):
-        seg = np.stack([plan.nodes[plan.edges[:, 0], :2], plan.nodes[plan.edges[:, 1], :2]], axis=1)
+        d = list(dims)
+        seg = np.stack([plan.nodes[plan.edges[:, 0]][:, d], plan.nodes[plan.edges[:, 1]][:, d]], axis=1)
         ax.add_collection(LineCollection(seg, colors=color, linewidths=lw, label="RG-RRT tree", zorder=2))
 
 
-def draw_path(ax, plan, color: str = "black") -> None:
+def draw_path(ax, plan, color: str = "black", dims=(0, 1)) -> None:
     """The Dijkstra reference path: black line with red waypoints (the paper's figure 2)."""
-    p = plan.nodes[plan.path, :2]
+    p = plan.nodes[plan.path][:, list(dims)]
     ax.plot(p[:, 0], p[:, 1], color=color, lw=1.6, zorder=3, label="reference path")
     ax.plot(p[1:, 0], p[1:, 1], "o", ms=2.5, color="#d62828", zorder=4, label="waypoints $x^r$")
 
@@ -108,8 +109,8 @@ def plot_plan(platform, plan, path_png) -> Path:
              f"{len(plan.reference)} waypoints, l1 length {plan.path_length_l1:.1f}")
     fig, ax = new_axes(platform, title=title)
     draw_obstacles(ax, scenario)
-    draw_tree(ax, plan)
-    draw_path(ax, plan)
+    draw_tree(ax, plan, dims=platform.plane_dims)
+    draw_path(ax, plan, dims=platform.plane_dims)
     if len(plan.path) > 1:
         draw_bodies(ax, platform, plan.nodes[plan.path], every=max(1, len(plan.path) // 25))
     draw_task(ax, scenario)
@@ -131,16 +132,17 @@ def plot_track(platform, plan, trace, path_png) -> Path:
     draw_obstacles(ax, sc)
     ref = np.asarray(plan.reference)
     if len(ref):
-        pts = np.vstack([np.asarray(sc.start)[None, :2], ref[:, :2]])
+        ref = ref[:, list(platform.plane_dims)]
+        pts = np.vstack([platform.plane_point(sc.start)[None], ref])
         ax.plot(pts[:, 0], pts[:, 1], "-", color="0.3", lw=1.0, zorder=3, label="reference path")
         ax.plot(ref[:, 0], ref[:, 1], "o", color="#d62828", ms=2.0, zorder=4, label="waypoints $x^r$")
     if recs:
-        lo = np.array([r["box_lower"][:2] for r in recs])
-        hi = np.array([r["box_upper"][:2] for r in recs])
+        lo = platform.plane_point(np.array([r["box_lower"] for r in recs]))
+        hi = platform.plane_point(np.array([r["box_upper"] for r in recs]))
         quads = [[(a[0], a[1]), (b[0], a[1]), (b[0], b[1]), (a[0], b[1])] for a, b in zip(lo, hi)]
         ax.add_collection(PolyCollection(quads, facecolors=(0.2, 0.7, 0.3, 0.15), edgecolors=(0.1, 0.5, 0.2, 0.8),
                                          linewidths=0.5, zorder=5, label="certified boxes"))
-        xs = np.array([recs[0]["x"][:2]] + [r["x_next"][:2] for r in recs])
+        xs = platform.plane_point(np.array([recs[0]["x"]] + [r["x_next"] for r in recs]))
         ax.plot(xs[:, 0], xs[:, 1], "-", color="#1d4ed8", lw=0.7, zorder=6)
         ax.plot(xs[1:, 0], xs[1:, 1], "*", color="#1d4ed8", ms=2.5, zorder=6, label="true states $x_{k+1}$")
         every = max(1, len(recs) // 30)

@@ -2,7 +2,9 @@
 
 The sets are those of the paper's problem (eq. safeOptProblem): the state box X and control box U,
 the uncertainty hypercubes W_x, W_y, W_u of eq. (bound_cube) given by their half-widths eps_x, eps_y,
-eps_u, and the unsafe set X_u = union of boxes X_u^(i) (eq. x_unsafe_set), here planar (x, y) boxes.
+eps_u, and the unsafe set X_u = union of boxes X_u^(i) (eq. x_unsafe_set): boxes in the plane (the two
+state dimensions ``Scenario.plane``, default (0, 1)) or, for systems whose dimensions come from the map,
+boxes of the full state space.
 ``load_scenario`` reads the schema of ``maps/*.toml``; every problem is a ``ScenarioError`` whose message
 names the file, the table and the field.  Plain numpy and tomllib; no solver is imported here.
 """
@@ -40,6 +42,10 @@ class Scenario:
     obstacles: list[Box] = field(default_factory=list)   # planar (x, y) boxes, clipped to X
     beacons: np.ndarray | None = None                    # (K, 2) beacon positions for the car, or None
     planner: dict = field(default_factory=dict)          # optional [planner] options (see PLANNER_KEYS)
+    plane: tuple[int, int] = (0, 1)                      # the state dims of the plane (obstacles, goal, plots)
+    #: per obstacle, its full-state box when the map gave one (n_x numbers), else None (a plane box)
+    full_obstacles: tuple = ()
+    model: dict | None = None                            # a validated [model] table (file: Path, dynamics: str)
 
     @property
     def name(self) -> str:
@@ -47,26 +53,40 @@ class Scenario:
 
     @property
     def plane_box(self) -> Box:
-        """X projected on the plane (x, y)."""
-        return self.state_box.project([0, 1])
+        """X projected on the plane (dims ``plane``)."""
+        return self.state_box.project(list(self.plane))
 
     def state_obstacles(self) -> list[Box]:
-        """Obstacles as boxes of the full state space (a planar box times the whole range of the other states)."""
-        extra_lo = self.state_box.lower[2:]
-        extra_hi = self.state_box.upper[2:]
-        return [Box(np.r_[o.lower, extra_lo], np.r_[o.upper, extra_hi]) for o in self.obstacles]
+        """Obstacles as boxes of the full state space: a plane box in the plane dims times the whole range of
+        the other states, or the full-state box the map gave."""
+        full = list(self.full_obstacles) + [None] * (len(self.obstacles) - len(self.full_obstacles))
+        d = list(self.plane)
+        out = []
+        for o, f in zip(self.obstacles, full):
+            if f is None:
+                lo, hi = self.state_box.lower.copy(), self.state_box.upper.copy()
+                lo[d], hi[d] = o.lower, o.upper
+                f = Box(lo, hi)
+            out.append(f)
+        return out
 
 
 @dataclass(frozen=True)
 class SystemSpec:
     """What a map of one system must hold (given by the system registry, ``rrtguard.systems``, which is the
     only place that knows system names): the state and control dimensions and which bounds it cannot
-    supply itself (``False``: the system's model file gives eps_x, its sensor gives eps_y)."""
+    supply itself (``False``: the system's model file gives eps_x, its sensor gives eps_y).
 
-    n_x: int
-    n_u: int
+    ``n_x`` / ``n_u`` of ``None``: the dimensions come from the map's ``[bounds]`` (state_lower and
+    control_lower give them; n_x >= 2).  ``model``: the map must hold a ``[model]`` table (file, plane,
+    dynamics; see ``_model_table``); for every other system a ``[model]`` table is an error, so a
+    misplaced one is never silently ignored.  Obstacles may then also be full-state boxes (n_x numbers)."""
+
+    n_x: int | None
+    n_u: int | None
     needs_eps_x: bool = True
     needs_eps_y: bool = True
+    model: bool = False
 
 _TABLES = {  # top-level name -> (kind, allowed keys); kind "table", "array" (of tables) or "value"
     "system": ("value", None),
@@ -78,6 +98,7 @@ _TABLES = {  # top-level name -> (kind, allowed keys); kind "table", "array" (of
     "obstacles": ("array", {"lower", "upper"}),
     "beacons": ("array", {"position"}),
     "planner": ("table", set(PLANNER_KEYS)),
+    "model": ("table", {"file", "plane", "dynamics"}),
 }
 
 
@@ -219,15 +240,21 @@ def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None) -> 
         if k in doc and not isinstance(doc[k], str):
             raise ctx.err(k, f"expected a string, got {_fmt(doc[k])}")
     spec = systems[system]
-    n_x, n_u = spec.n_x, spec.n_u
 
-    # -- [bounds]
+    # -- [bounds] (a system without fixed dimensions takes them from the lower bounds)
     b = _table(ctx, doc, "bounds", True)
+    n_x, n_u = _dims(ctx, b, spec)
     xs = _box(ctx, "[bounds]", "state_lower", "state_upper", _get(ctx, b, "bounds", "state_lower", n_x),
               _get(ctx, b, "bounds", "state_upper", n_x), strict=True)
     us = _box(ctx, "[bounds]", "control_lower", "control_upper", _get(ctx, b, "bounds", "control_lower", n_u),
               _get(ctx, b, "bounds", "control_upper", n_u))
-    plane = xs.project([0, 1])
+    plane_dims, model = (0, 1), None
+    if spec.model:
+        plane_dims, model = _model_table(ctx, _table(ctx, doc, "model", True), n_x)
+    elif "model" in doc:
+        raise ctx.err("[model]", f"the {system} system takes no [model] table (its model is its own; use --model "
+                      f"FILE to replace it)")
+    plane = xs.project(list(plane_dims))
 
     # -- [uncertainty]: a system may leave eps_x / eps_y to its model file / its sensor (SystemSpec)
     t = _table(ctx, doc, "uncertainty", True)
@@ -239,16 +266,19 @@ def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None) -> 
         eps[key] = v
 
     # -- [[obstacles]] (clipped to X's plane)
-    obstacles = []
+    obstacles, full_obstacles = [], []
     for i, o in enumerate(_array(ctx, doc, "obstacles")):
         where = f"[[obstacles]] #{i + 1}"
-        lo = _vector(ctx, f"{where} lower", o["lower"], 2)
-        hi = _vector(ctx, f"{where} upper", o["upper"], 2)
+        # a plane box (2 numbers) or, for systems with a [model] table, a full-state box (n_x numbers)
+        n = n_x if spec.model and n_x != 2 and isinstance(o["lower"], list) and len(o["lower"]) == n_x else 2
+        lo = _vector(ctx, f"{where} lower", o["lower"], n)
+        hi = _vector(ctx, f"{where} upper", o["upper"], n)
         box = _box(ctx, where, "lower", "upper", lo, hi)
-        clipped = box.intersect(plane)
+        clipped = box.intersect(plane if n == 2 else xs)
         if clipped is None:
-            raise ctx.err(where, f"the obstacle {box} lies entirely outside the state box {plane}")
-        obstacles.append(clipped)
+            raise ctx.err(where, f"the obstacle {box} lies entirely outside the state box {plane if n == 2 else xs}")
+        obstacles.append(clipped if n == 2 else clipped.project(list(plane_dims)))
+        full_obstacles.append(None if n == 2 else clipped)
 
     # -- [task]
     t = _table(ctx, doc, "task", True)
@@ -257,9 +287,11 @@ def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None) -> 
     for key, p, box in (("start", start, xs), ("goal", goal, plane)):
         if not box.contains(p):
             raise ctx.err(f"[task] {key}", f"{p.tolist()} lies outside the state box {box}")
-        for i, o in enumerate(obstacles):
-            if o.contains(p[:2]):
+        for i, (o, f) in enumerate(zip(obstacles, full_obstacles)):
+            if f is None and o.contains(p if key == "goal" else p[list(plane_dims)]):
                 raise ctx.err(f"[task] {key}", f"{p.tolist()} lies inside obstacle #{i + 1} {o}")
+            if f is not None and key == "start" and f.contains(p):
+                raise ctx.err(f"[task] {key}", f"{p.tolist()} lies inside obstacle #{i + 1} {f}")
 
     # -- [[beacons]]
     beacons = None
@@ -277,4 +309,47 @@ def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None) -> 
 
     return Scenario(path=Path(path) if path is not None else None, system=system, state_box=xs, control_box=us,
                     eps_x=eps["eps_x"], eps_y=eps["eps_y"], eps_u=eps["eps_u"], start=start, goal=goal,
-                    obstacles=obstacles, beacons=beacons, planner=planner)
+                    obstacles=obstacles, beacons=beacons, planner=planner, plane=plane_dims,
+                    full_obstacles=tuple(full_obstacles), model=model)
+
+
+def _dims(ctx: _Ctx, b: dict, spec: SystemSpec) -> tuple[int, int]:
+    """(n_x, n_u): the system's own, or the lengths of [bounds] state_lower / control_lower."""
+    out = []
+    for key, n, least in (("state_lower", spec.n_x, 2), ("control_lower", spec.n_u, 1)):
+        if n is None:
+            v = b.get(key)
+            if v is None:
+                raise ctx.err(f"[bounds] {key}", "missing key")
+            if not isinstance(v, list) or len(v) < least:
+                raise ctx.err(f"[bounds] {key}", f"expected a list of at least {least} numbers (its length sets "
+                              f"the dimension), got {_fmt(v)}")
+            n = len(v)
+        out.append(n)
+    return out[0], out[1]
+
+
+def _model_table(ctx: _Ctx, t: dict, n_x: int) -> tuple[tuple[int, int], dict]:
+    """The [model] table: ``file`` (a model file, relative to the map's folder), ``plane`` (two distinct state
+    indices, default [0, 1]) and an optional ``dynamics = "module:function"`` (the true system)."""
+    if "file" not in t:
+        raise ctx.err("[model] file", "missing key (a .npz, .pt or .onnx model file, relative to the map file)")
+    f = t["file"]
+    if not isinstance(f, str) or not f:
+        raise ctx.err("[model] file", f"expected a file name, got {_fmt(f)}")
+    base = ctx.path.parent if ctx.path.name != "<map>" else Path.cwd()
+    plane = t.get("plane", [0, 1])
+    if (not isinstance(plane, list) or len(plane) != 2
+            or not all(isinstance(i, int) and not isinstance(i, bool) for i in plane)):
+        raise ctx.err("[model] plane", f"expected two state indices, got {_fmt(plane)}")
+    if not all(0 <= i < n_x for i in plane):
+        raise ctx.err("[model] plane", f"indices must lie in 0..{n_x - 1} (the state has {n_x} entries), "
+                      f"got {plane}")
+    if plane[0] == plane[1]:
+        raise ctx.err("[model] plane", f"the two indices must differ, got {plane}")
+    dyn = t.get("dynamics")
+    if dyn is not None:
+        mod, _, fn = dyn.partition(":") if isinstance(dyn, str) else ("", "", "")
+        if not (mod and fn and all(p.isidentifier() for p in mod.split(".")) and fn.isidentifier()):
+            raise ctx.err("[model] dynamics", f"expected \"module:function\", got {_fmt(dyn)}")
+    return (plane[0], plane[1]), {"file": base / f, "dynamics": dyn}

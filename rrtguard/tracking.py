@@ -20,7 +20,7 @@ from typing import Callable
 import numpy as np
 
 from .boxes import Box
-from .systems.base import Platform, draw_disturbance
+from .systems.base import DynamicsError, Platform, draw_disturbance
 
 __all__ = ["RunStatus", "StepRecord", "TrackResult", "track", "polyline_distance"]
 
@@ -190,7 +190,11 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
             tries = "" if failure[0] == RunStatus.ERROR else f"no certified control after {retries + 1} measurements "
             res.message = f"step {k}: {tries}({failure[1]})" if tries else f"step {k}: {failure[1]}"
             break
-        u_cmd, u_applied, x_next = _move(platform, x, sol, rng, draw, adversary)
+        try:
+            u_cmd, u_applied, x_next = _move(platform, x, sol, rng, draw, adversary)
+        except DynamicsError as exc:  # a user's true dynamics failed: the run's error, not a traceback
+            res.status, res.message = RunStatus.ERROR, f"step {k}: the true system failed: {exc}"
+            break
         box: Box = sol.box
         res.records.append(_record(k, x, meas, x_ref, u_cmd, u_applied, box, x_next, sol, res.guard_ms[-1]))
         res.steps = k + 1

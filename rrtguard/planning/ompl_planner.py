@@ -3,8 +3,8 @@ this module only when planning runs.
 
 Like OMPL's own planners it reads its query from the problem definition: the start from the planner input
 states (``getPlannerInputStates().nextStart()``) and the goal from ``getProblemDefinition().getGoal()``, an
-``ob.GoalState`` whose state's first two entries are the goal position and whose threshold is the goal
-tolerance (l1 over the position, the tree's metric; the heading of the goal state is ignored).  The solution
+``ob.GoalState`` whose state's plane entries (the tree's ``plane``, default the first two) are the goal position
+and whose threshold is the goal tolerance (l1 over the plane, the tree's metric; its other entries are ignored).  The solution
 path goes back into the problem definition as an ``oc.PathControl``.
 
 OMPL 2.0.1 facts this relies on (see the notes on the OMPL 2 Python bindings):
@@ -47,7 +47,8 @@ class ReachabilityGuidedRRT(ob.Planner):
         super().__init__(si, "ReachabilityGuidedRRT")
         self.si_, self.tree, self.rng, self.progress = si, tree, rng, progress
         b = si.getStateSpace().getBounds()
-        self.sample_box = Box(list(b.low)[: tree.m], list(b.high)[: tree.m])
+        dims = getattr(tree, "dims", list(range(tree.m)))   # the metric's state dims (the plane first)
+        self.sample_box = Box([list(b.low)[d] for d in dims], [list(b.high)[d] for d in dims])
         self.goal_bias, self.extend, self.max_nodes = goal_bias, extend, max_nodes
         self.goal_node, self.iterations = -1, 0
 
@@ -85,7 +86,8 @@ class ReachabilityGuidedRRT(ob.Planner):
         if not isinstance(goal, ob.GoalState):
             raise ValueError(f"ReachabilityGuidedRRT: the goal must be an ob.GoalState, got {type(goal).__name__}")
         g = goal.getState()
-        goal_pos = np.array([g[0], g[1]], dtype=np.float64)
+        p0, p1 = getattr(self.tree, "plane", (0, 1))
+        goal_pos = np.array([g[p0], g[p1]], dtype=np.float64)
         if self.tree.n == 0:
             pis = self.getPlannerInputStates()
             st = pis.nextStart()

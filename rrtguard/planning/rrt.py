@@ -32,7 +32,7 @@ from .settings import PlannerSettings
 
 __all__ = ["PlanResult", "PlanningError", "SafeSet", "ReachTree", "plan", "control_grid", "boxes_filter"]
 
-POS = [0, 1]  # the position dimensions every distance is measured on
+POS = [0, 1]  # the default plane: the position dimensions every distance is measured on (Scenario.plane)
 
 
 class PlanningError(RuntimeError):
@@ -91,25 +91,33 @@ class PlanResult:
 
 class SafeSet:
     """X_s = X minus X_u with a clearance c: inside X shrunk by c on the plane, outside every obstacle grown by c
-    (l_inf, closed), so a node keeps room for the guard's certified box around it.  ``state_filter`` (states
-    (N, n_x) -> N booleans) can narrow it further, e.g. a body-shape collision test for the car."""
+    in the plane (l_inf, closed), so a node keeps room for the guard's certified box around it.  ``state_filter``
+    (states (N, n_x) -> N booleans) can narrow it further, e.g. a body-shape collision test for the car.
+
+    ``obstacles``: boxes of the plane ``plane`` (2-D) or of the full state space (n_x-D); with any full-state box
+    every obstacle is tested in full dimension (a plane box spanning all of X in the other dims)."""
 
     def __init__(self, state_box: Box, obstacles: list[Box], clearance: float = 0.0,
-                 state_filter: Callable[[np.ndarray], np.ndarray] | None = None):
+                 state_filter: Callable[[np.ndarray], np.ndarray] | None = None, plane=(0, 1)):
         c = float(clearance)
-        self.state_filter = state_filter
+        self.state_filter, self.plane = state_filter, [int(plane[0]), int(plane[1])]
         lo, hi = state_box.lower.copy(), state_box.upper.copy()
-        lo[POS] += c
-        hi[POS] -= c
+        lo[self.plane] += c
+        hi[self.plane] -= c
         self.lower, self.upper, self.clearance = lo, hi, c
-        self.obs_lo = np.array([o.lower - c for o in obstacles]).reshape(-1, 2)
-        self.obs_hi = np.array([o.upper + c for o in obstacles]).reshape(-1, 2)
+        full = any(o.dim != 2 for o in obstacles) and state_box.dim != 2
+        self.dims = list(range(state_box.dim)) if full else self.plane
+        grow = np.zeros(len(self.dims))
+        grow[[self.dims.index(d) for d in self.plane]] = c
+        boxes = [o if o.dim == len(self.dims) else _widen(o, state_box, self.plane) for o in obstacles]
+        self.obs_lo = np.array([o.lower - grow for o in boxes]).reshape(-1, len(self.dims))
+        self.obs_hi = np.array([o.upper + grow for o in boxes]).reshape(-1, len(self.dims))
 
     def contains(self, x) -> np.ndarray | bool:
         """Points (..., n_x) -> booleans (...)."""
         x = np.asarray(x, dtype=np.float64)
         ok = np.all((x >= self.lower) & (x <= self.upper), axis=-1)
-        p = x[..., None, POS]
+        p = x[..., None, self.dims]
         hit = np.any(np.all((p >= self.obs_lo) & (p <= self.obs_hi), axis=-1), axis=-1)
         out = ok & ~hit
         if self.state_filter is not None and np.any(out):
@@ -124,13 +132,25 @@ class SafeSet:
         v = [float(t) for t in x]
         if any(a < lo or a > hi for a, lo, hi in zip(v, self.lower, self.upper)):
             return False
-        px, py = v[0], v[1]
-        for (a, b), (c, d) in zip(self.obs_lo.tolist(), self.obs_hi.tolist()):
-            if a <= px <= c and b <= py <= d:
-                return False
+        if len(self.dims) == 2:
+            px, py = v[self.dims[0]], v[self.dims[1]]
+            for (a, b), (c, d) in zip(self.obs_lo.tolist(), self.obs_hi.tolist()):
+                if a <= px <= c and b <= py <= d:
+                    return False
+        else:
+            for lo, hi in zip(self.obs_lo.tolist(), self.obs_hi.tolist()):
+                if all(a <= t <= b for a, t, b in zip(lo, v, hi)):
+                    return False
         if self.state_filter is not None:
             return bool(np.asarray(self.state_filter(np.asarray(v)[None]), dtype=bool).reshape(-1)[0])
         return True
+
+
+def _widen(o: Box, state_box: Box, plane) -> Box:
+    """A plane box as a full-state box: the whole of X in the other dimensions."""
+    lo, hi = state_box.lower.copy(), state_box.upper.copy()
+    lo[list(plane)], hi[list(plane)] = o.lower, o.upper
+    return Box(lo, hi)
 
 
 def boxes_filter(boxes: list[Box], margin) -> Callable[[np.ndarray], np.ndarray]:
@@ -160,12 +180,13 @@ def control_grid(control_box: Box, n: int = 5) -> np.ndarray:
 class ReachTree:
     """The RG-RRT tree in plain numpy: nodes, edges with controls, and each node's reachable set.
 
-    Distances are l1 over the first ``len(weights)`` state dimensions scaled by ``weights`` (the robot: x, y;
-    the car: p_x, p_y and a heading term); ``pos_only=True`` in ``select`` / ``steer_from`` drops everything
-    but the position (used for goal samples, whose heading is free)."""
+    Distances are l1 over ``len(weights)`` state dimensions ``dims`` scaled by ``weights``: the plane's two
+    (``plane``, default (0, 1)), then the first other ones (the robot: x, y; the car: p_x, p_y and a heading
+    term); ``pos_only=True`` in ``select`` / ``steer_from`` drops everything but the plane (used for goal
+    samples, whose other states are free)."""
 
     def __init__(self, model: ReluMLP, control_box: Box, safe: SafeSet, goal_safe: SafeSet, grid: np.ndarray,
-                 steer: str = "grid", weights=(1.0, 1.0), capacity: int = 1024):
+                 steer: str = "grid", weights=(1.0, 1.0), capacity: int = 1024, plane=(0, 1)):
         if steer not in ("clip", "grid"):
             raise ValueError(f"steer must be 'clip' or 'grid', got {steer!r}")
         self.model, self.U, self.safe, self.goal_safe, self.grid, self.steer = model, control_box, safe, goal_safe, grid, steer
@@ -174,8 +195,12 @@ class ReachTree:
         self.m = self.w.size
         if not (2 <= self.m <= self.n_x) or np.any(self.w[:2] != 1.0) or np.any(self.w < 0):
             raise ValueError(f"weights must be 1, 1 for the position then >= 0 per extra state, got {weights}")
-        if steer == "clip" and not (self.n_x == self.n_u == self.m == 2):
-            raise ValueError("steer='clip' needs a planar model x+ = x + u (n_x == n_u == 2)")
+        self.plane = [int(plane[0]), int(plane[1])]
+        if sorted(self.plane) != sorted(set(self.plane)) or not all(0 <= d < self.n_x for d in self.plane):
+            raise ValueError(f"plane must be two distinct state indices below {self.n_x}, got {plane}")
+        self.dims = self.plane + [d for d in range(self.n_x) if d not in self.plane][: self.m - 2]
+        if steer == "clip" and not (self.n_x == self.n_u == self.m == 2 and self.plane == [0, 1]):
+            raise ValueError("steer='clip' needs a planar model x+ = x + u (n_x == n_u == 2, plane (0, 1))")
         self.n = 0
         self._alloc(capacity)
         self._kd = {}              # pos_only -> (cKDTree, nodes in it)
@@ -208,16 +233,17 @@ class ReachTree:
             self._alloc(2 * self.cap)
         i = self.n
         self.X[i], self.parent[i] = x, parent
-        self.Z[i] = x[: self.m] * self.w
+        self.Z[i] = x[self.dims] * self.w
         if u is not None:
             self.ctrl[i] = u
         lo, hi = self.model.interval_bounds(np.concatenate([x, self.U.lower]), np.concatenate([x, self.U.upper])).output
-        self.lo[i], self.hi[i] = lo[POS], hi[POS]
+        P = self.plane
+        self.lo[i], self.hi[i] = lo[P], hi[P]
         R = self.model.step(np.broadcast_to(x, (self.K, self.n_x)), self.grid)
-        self.RZ[i], self.valid[i] = R[:, : self.m] * self.w, self.safe.contains(R)
+        self.RZ[i], self.valid[i] = R[:, self.dims] * self.w, self.safe.contains(R)
         self.alive[i] = self.valid[i].any()
         reach = np.abs(self.RZ[i] - self.Z[i])
-        box = np.maximum(np.abs(lo[POS] - x[POS]), np.abs(hi[POS] - x[POS])).sum() if self.steer == "clip" else 0.0
+        box = np.maximum(np.abs(lo[P] - x[P]), np.abs(hi[P] - x[P])).sum() if self.steer == "clip" else 0.0
         self.r_max[False] = max(self.r_max[False], float(box), float(reach.sum(axis=1).max()))
         self.r_max[True] = max(self.r_max[True], float(box), float(reach[:, :2].sum(axis=1).max()))
         self.n += 1
@@ -245,7 +271,7 @@ class ReachTree:
         return int(np.argmin(np.where(score == m, d_node, np.inf)))
 
     def scale(self, q: np.ndarray) -> np.ndarray:
-        """A sample in state coordinates (first m dims) -> metric coordinates."""
+        """A sample in the metric's state coordinates (dims ``dims``, in that order) -> metric coordinates."""
         return np.asarray(q, dtype=np.float64)[: self.m] * self.w
 
     def select(self, qz: np.ndarray, pos_only: bool = False) -> tuple[int, float, float]:
@@ -327,7 +353,7 @@ class ReachTree:
             if np.all(goal >= self.lo[i]) and np.all(goal <= self.hi[i]):
                 u = np.clip(goal - x, self.U.lower, self.U.upper)
                 xg = self.model.step(x, u)
-                if np.abs(xg[POS] - goal).sum() <= tol and self.goal_safe.contains_point(xg):
+                if np.abs(xg[self.plane] - goal).sum() <= tol and self.goal_safe.contains_point(xg):
                     return xg, u
             return None
         d = np.where(self.valid[i], np.abs(self.RZ[i, :, :2] - goal).sum(axis=1), np.inf)
@@ -336,7 +362,7 @@ class ReachTree:
             return None
         u = self.grid[k].copy()
         xg = self.model.step(x, u)
-        if np.abs(xg[POS] - goal).sum() <= tol and self.safe.contains_point(xg):
+        if np.abs(xg[self.plane] - goal).sum() <= tol and self.safe.contains_point(xg):
             return xg, u
         return None
 
@@ -357,13 +383,15 @@ def plan(scenario: Scenario, model: ReluMLP, settings: PlannerSettings | None = 
     n_x, n_u = scenario.state_box.dim, scenario.control_box.dim
     model.check_io(n_x, n_u, where=model.name)
     st = settings if settings is not None else PlannerSettings().resolve(scenario.planner)
-    safe = SafeSet(scenario.state_box, scenario.obstacles, st.clearance, state_filter)
+    P = tuple(scenario.plane)
+    obstacles = scenario.state_obstacles() if any(f is not None for f in scenario.full_obstacles) else scenario.obstacles
+    safe = SafeSet(scenario.state_box, obstacles, st.clearance, state_filter, plane=P)
     if np.any(safe.lower > safe.upper):
         raise PlanningError(f"clearance {st.clearance} leaves no room inside the state box {scenario.state_box}")
     hw = float(st.heading_weight)
     weights = (1.0, 1.0) + ((hw,) if n_x >= 3 and hw > 0 else ())
-    tree = ReachTree(model, scenario.control_box, safe, SafeSet(scenario.state_box, scenario.obstacles, 0.0, state_filter),
-                     control_grid(scenario.control_box, st.grid), steer=st.steer, weights=weights)
+    tree = ReachTree(model, scenario.control_box, safe, SafeSet(scenario.state_box, obstacles, 0.0, state_filter, plane=P),
+                     control_grid(scenario.control_box, st.grid), steer=st.steer, weights=weights, plane=P)
 
     from ompl import base as ob, control as oc
 
@@ -388,7 +416,7 @@ def plan(scenario: Scenario, model: ReluMLP, settings: PlannerSettings | None = 
 
     # OMPL's validity is X_s = X minus the obstacles; the planner's clearance and filters apply to the tree
     # only (the start is exempt from them, and OMPL skips a start its checker rejects)
-    valid = SafeSet(scenario.state_box, scenario.obstacles)
+    valid = SafeSet(scenario.state_box, obstacles, plane=P)
     ss.setStateValidityChecker(lambda s: bool(valid.contains_point(read(s))))
     ss.setStatePropagator(propagate)
     si = ss.getSpaceInformation()
@@ -400,7 +428,7 @@ def plan(scenario: Scenario, model: ReluMLP, settings: PlannerSettings | None = 
     ss.addStartState(start)
     gstate = si.allocState()
     for m in range(n_x):
-        gstate[m] = float(scenario.goal[m]) if m < 2 else float(scenario.start[m])
+        gstate[m] = float(scenario.goal[P.index(m)]) if m in P else float(scenario.start[m])
     ss.setGoalState(gstate, max(float(st.goal_tolerance), 1e-9))
     planner = ReachabilityGuidedRRT(si, tree, np.random.default_rng(seed), progress, goal_bias=st.goal_bias,
                                     extend=st.extend, max_nodes=st.max_nodes)
@@ -436,10 +464,11 @@ def _result(tree: ReachTree, goal_node: int, goal: np.ndarray, plan_s: float, it
     edges = np.stack([parents[child], child], axis=1) if n > 1 else np.zeros((0, 2), np.int64)
     controls = tree.ctrl[child].copy() if n > 1 else np.zeros((0, tree.n_u))
     solved = goal_node >= 0   # an unsolved (partial) result keeps the tree with the path [start]
-    path = dijkstra_path(n, edges, edge_weights_l1(nodes, edges, POS), 0, goal_node)[0] if solved else [0]
+    P = tree.plane
+    path = dijkstra_path(n, edges, edge_weights_l1(nodes, edges, P), 0, goal_node)[0] if solved else [0]
     path = np.asarray(path, dtype=np.int64)
     return PlanResult(nodes=nodes, parents=parents, edges=edges, controls=controls, path=path,
                       reference=nodes[path[1:]].copy(), solved=solved, plan_s=plan_s, n_nodes=n, n_edges=len(edges),
-                      path_length_l1=path_length_l1(nodes, path, POS), iterations=iterations,
-                      goal_error=float(np.abs(nodes[path[-1], POS] - goal).sum()), seed=int(seed),
+                      path_length_l1=path_length_l1(nodes, path, P), iterations=iterations,
+                      goal_error=float(np.abs(nodes[path[-1], P] - goal).sum()), seed=int(seed),
                       settings=dict(sorted({**st.to_dict(), "seed": int(seed)}.items())))

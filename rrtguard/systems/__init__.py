@@ -7,15 +7,17 @@ from __future__ import annotations
 
 from ..scenario import Scenario, SystemSpec
 from ..scenario import load_scenario as _load
-from .base import DISTURBANCE_MODES, Platform, WaypointPolicy, draw_disturbance
+from .base import DISTURBANCE_MODES, DynamicsError, Platform, WaypointPolicy, draw_disturbance
 from .car import CarKinematics, CarPlatform
+from .custom import CustomPlatform
 from .robot import RobotPlatform
 
 __all__ = ["SYSTEMS", "Platform", "WaypointPolicy", "RobotPlatform", "CarPlatform", "CarKinematics",
+           "CustomPlatform", "DynamicsError",
            "load_scenario", "make_platform", "specs", "draw_disturbance", "DISTURBANCE_MODES"]
 
 #: system name -> its platform class (the registry)
-SYSTEMS: dict[str, type[Platform]] = {"robot": RobotPlatform, "car": CarPlatform}
+SYSTEMS: dict[str, type[Platform]] = {"robot": RobotPlatform, "car": CarPlatform, "custom": CustomPlatform}
 
 
 def specs() -> dict[str, SystemSpec]:

@@ -26,9 +26,14 @@ from ..model import ReluMLP
 from ..planning.settings import PlannerSettings
 from ..scenario import Scenario, SystemSpec
 
-__all__ = ["Platform", "WaypointPolicy", "draw_disturbance", "DISTURBANCE_MODES"]
+__all__ = ["Platform", "WaypointPolicy", "DynamicsError", "draw_disturbance", "DISTURBANCE_MODES"]
 
 DISTURBANCE_MODES = ("uniform", "corners")
+
+
+class DynamicsError(RuntimeError):
+    """The true system failed during a run (a user's dynamics function raised or returned a bad state); the
+    closed loop ends the run with status ``error`` and this message, never a traceback or ``stuck``."""
 
 
 def draw_disturbance(rng: np.random.Generator, eps: np.ndarray, mode: str) -> np.ndarray:
@@ -80,7 +85,7 @@ class Platform:
     def __init__(self, scenario: Scenario, model: ReluMLP | None = None, eps_x=None, *,
                  planner: dict | None = None, encoding: str = "fast"):
         self.scenario = scenario
-        self.plane_dims = (0, 1)
+        self.plane_dims = tuple(scenario.plane)
         self.planner_settings = self.planner_defaults.resolve(scenario.planner, **(planner or {}))
         self.model, self.eps_x = self._model_and_eps(model, eps_x)
         self.encoding = encoding
@@ -97,7 +102,7 @@ class Platform:
         stored = None
         if model is None:
             model, stored = self.default_model()
-        model.check_io(self.spec.n_x, self.spec.n_u, where=model.name)
+        model.check_io(self.scenario.state_box.dim, self.scenario.control_box.dim, where=model.name)
         eps = next((e for e in (eps_x, stored, self.scenario.eps_x) if e is not None), None)
         if eps is None:
             raise ValueError(f"{model.name}: the {self.name} needs eps_x: store it in the model file (array eps_x) "
@@ -126,7 +131,7 @@ class Platform:
         return self.scenario.state_obstacles()
 
     def objective_weights(self) -> np.ndarray:
-        return np.ones(self.spec.n_x)
+        return np.ones(self.scenario.state_box.dim)
 
     def make_guard(self, **kw):
         """The ``SafetyGuard`` for this platform (keyword options pass through: encoding, backend, horizon, ...)."""
@@ -156,7 +161,8 @@ class Platform:
 
     def clearance(self, x, border: bool = False) -> float:
         """Distance from the real robot at state x to the nearest hazard: an obstacle or (``border``) the edge
-        of X's plane; negative by the penetration depth inside an obstacle."""
+        of X's plane; negative by the penetration depth inside an obstacle.  Measured in the plane, to the
+        obstacles' plane projections (a lower bound for full-state obstacles)."""
         plane = self.scenario.plane_box
         p = self.plane_point(x)
         best = float(np.min(np.minimum(p - plane.lower, plane.upper - p))) if border else float("inf")
@@ -167,7 +173,9 @@ class Platform:
         return best
 
     def collides(self, x) -> bool:
-        """True when the real robot at state x touches an obstacle."""
+        """True when the real robot at state x touches an obstacle (a full-state obstacle: the whole state in it)."""
+        if any(f is not None for f in self.scenario.full_obstacles):
+            return any(o.contains(np.asarray(x, float)) for o in self.scenario.state_obstacles())
         p = self.plane_point(x)
         return any(o.contains(p) for o in self.scenario.obstacles)
 

@@ -1,0 +1,171 @@
+"""A user's own system, given entirely by its map file: ``system = "custom"`` and a ``[model]`` table.
+
+The map gives X, U, eps_x, eps_y, eps_u in full dimension (their lengths set n_x and n_u), and
+
+    [model]
+    file     = "double_integrator.npz"   # .npz / .pt / .onnx, relative to the map file (rrtguard.io)
+    plane    = [0, 1]                    # the two state indices of the plane: obstacles, goal, plots
+    dynamics = "my_module:step"          # optional: f(x, u) -> x+, the true system
+
+The net f~ is the model of eq. (nn_structure) and eps_x its error bound (eq. bound_cube).  The true system:
+
+* without ``dynamics``: the net plus an additive model error w_x, |w_x| <= eps_x, drawn by the chosen
+  disturbance mode (``additive_model_error`` True) -- exactly the setting the guard certifies;
+* with ``dynamics``: the user's f itself (``additive_model_error`` False, no extra error is added: the
+  user's f is the truth, and eps_x is the user's claim that |f - f~| <= eps_x on X x U; the closed loop
+  counts box escapes, so a wrong claim shows up there).  The function is imported with importlib with the
+  map's folder first on ``sys.path``, checked once at build time on the start state and U's centre
+  (it must return n_x finite numbers), and a failure during a run ends the run with status ``error``
+  (``DynamicsError``).
+
+An eps_x stored in the model file is not used (the map's ``[uncertainty] eps_x`` is required); ``--model
+FILE`` replaces the map's model as for every system, and its stored eps_x then wins.
+
+Planner defaults (a map's ``[planner]`` table overrides each): ``grid`` steering (any net), the metric on the
+plane only, clearance = max(4 max_plane(eps_x + eps_y), 1% of the plane's smaller side) so the certified
+box fits around every waypoint, goal tolerance = 2% of the plane's smaller side (l1).  The loop pops a waypoint
+once the certified box comes within half of one step's largest plane displacement (sampled over X x U) of it,
+looking 10 waypoints ahead: a system with inertia passes waypoints between steps.
+"""
+from __future__ import annotations
+
+import importlib
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..planning.settings import PlannerSettings
+from ..scenario import SystemSpec
+from .base import DynamicsError, Platform, WaypointPolicy
+
+__all__ = ["CustomPlatform"]
+
+
+class CustomPlatform(Platform):
+    name = "custom"
+    spec = SystemSpec(n_x=None, n_u=None, model=True)
+    state_names = ()
+    control_names = ()
+    additive_model_error = True
+    #: the guard's objective weight of each non-plane state (``objective_weights``)
+    other_weight = 0.02
+
+    def __init__(self, scenario, model=None, eps_x=None, **kw):
+        n_x, n_u = scenario.state_box.dim, scenario.control_box.dim
+        self.state_names = tuple(f"x{i}" for i in range(n_x))
+        self.control_names = tuple(f"u{i}" for i in range(n_u))
+        self.plane_labels = tuple(f"$x_{i}$" for i in scenario.plane)
+        self.planner_defaults = self._defaults(scenario)
+        super().__init__(scenario, model, eps_x, **kw)
+        self.dynamics_name = (scenario.model or {}).get("dynamics")
+        self.dynamics = self._import_dynamics() if self.dynamics_name else None
+        self.additive_model_error = self.dynamics is None
+        # a system with inertia passes waypoints between two steps: a box within half a step's reach of a
+        # waypoint has reached it; the goal, within the planner's goal tolerance plus that
+        pop = 0.5 * self._step_reach()
+        self.policy = WaypointPolicy(lookahead=10, pop_tolerance=pop,
+                                     goal_tolerance=float(self.planner_settings.goal_tolerance) + pop)
+
+    def _where(self, key: str) -> str:
+        return f"{self.scenario.path or '<map>'}: [model] {key}"
+
+    @staticmethod
+    def _defaults(sc) -> PlannerSettings:
+        d = list(sc.plane)
+        side = float(np.min(sc.state_box.width[d]))
+        eps = float(np.max((sc.eps_x + sc.eps_y)[d])) if sc.eps_x is not None and sc.eps_y is not None else 0.0
+        return PlannerSettings(clearance=max(4 * eps, 0.01 * side), goal_tolerance=0.02 * side, steer="grid",
+                               time_limit=60.0, max_nodes=50_000, goal_bias=0.1, extend=10, heading_weight=0.0)
+
+    # -- the model -------------------------------------------------------------------------------
+    def default_model(self):
+        """The map's ``[model] file``; its input must be n_x + n_u wide and its output n_x."""
+        from ..io import load_model_with_extras
+
+        sc = self.scenario
+        f = Path(sc.model["file"])
+        if not f.is_file():
+            raise ValueError(f"{self._where('file')}: no such model file {f}")
+        try:
+            net, _ = load_model_with_extras(f)
+        except ValueError as exc:
+            raise ValueError(f"{self._where('file')}: {exc}") from None
+        n_x, n_u = sc.state_box.dim, sc.control_box.dim
+        if net.n_in != n_x + n_u or net.n_out != n_x:
+            raise ValueError(f"{self._where('file')}: {f.name} maps {net.n_in} inputs to {net.n_out} outputs, but "
+                             f"the map's bounds need {n_x + n_u} inputs (state {n_x} + control {n_u}) and {n_x} "
+                             f"outputs")
+        return net, None
+
+    def _step_reach(self, n: int = 2048) -> float:
+        """The largest l_inf plane displacement of one model step, sampled over X x U (seeded, so reproducible)."""
+        sc = self.scenario
+        rng = np.random.default_rng(0)
+        x, u = sc.state_box.sample(rng, n), sc.control_box.sample(rng, n)
+        d = list(self.plane_dims)
+        return float(np.max(np.abs(self.model.step(x, u)[:, d] - x[:, d])))
+
+    def pop_waypoints(self, waypoints: list, box) -> None:
+        """The paper's rule (``Platform.pop_waypoints``), then drop the waypoints before the one nearest to the
+        box's centre (plane, l2) among the next ``lookahead``: a system with inertia that drifted past a
+        waypoint without its box touching it would otherwise turn back for it."""
+        super().pop_waypoints(waypoints, box)
+        if len(waypoints) > 1:
+            c = self.plane_point(box.center)
+            window = self.plane_point(np.array(waypoints[: self.policy.lookahead]))
+            del waypoints[: int(np.argmin(np.linalg.norm(window - c, axis=1)))]
+
+    def objective_weights(self) -> np.ndarray:
+        """The guard's l1 weights: 1 on the plane, ``other_weight`` elsewhere.  A one-step guard moves the
+        other states (a velocity, say) far more than the plane ones (the double integrator: dt = 0.1 in velocity,
+        dt^2 / 2 = 0.005 in position per unit of u), so equal weights let it chase the waypoint's other states
+        while the plane position drifts; 0.02 keeps the plane first (0.02 dt < dt^2 / 2) and was tracked to the
+        goal on maps/double_integrator.toml for seeds 1-3 in every disturbance mode (0.1 got stuck in 3 of 9)."""
+        w = np.full(self.scenario.state_box.dim, float(self.other_weight))
+        w[list(self.plane_dims)] = 1.0
+        return w
+
+    # -- the true system ---------------------------------------------------------------------------
+    def _import_dynamics(self):
+        """Import ``module:function`` with the map's folder first on sys.path; check it once on the start state
+        and U's centre."""
+        sc = self.scenario
+        mod, _, fn = self.dynamics_name.partition(":")
+        folder = str(Path(sc.path).resolve().parent) if sc.path else str(Path.cwd())
+        sys.path.insert(0, folder)
+        try:
+            module = importlib.import_module(mod)
+        except Exception as exc:  # ImportError, or anything the module raises while loading
+            raise ValueError(f"{self._where('dynamics')}: cannot import module {mod!r} (searched {folder} first): "
+                             f"{type(exc).__name__}: {exc}") from None
+        finally:
+            if sys.path and sys.path[0] == folder:
+                sys.path.pop(0)
+        f = getattr(module, fn, None)
+        if not callable(f):
+            raise ValueError(f"{self._where('dynamics')}: module {mod!r} has no function {fn!r}")
+        self._f = f
+        try:
+            self.step(sc.start, sc.control_box.center)
+        except DynamicsError as exc:
+            raise ValueError(f"{self._where('dynamics')}: checked on the start state and U's centre: {exc}") from None
+        return f
+
+    def step(self, x, u) -> np.ndarray:
+        """The user's dynamics when given (a failure raises ``DynamicsError``), else the net itself (the loop adds
+        the model error)."""
+        if getattr(self, "_f", None) is None:
+            return self.model.step(x, u)
+        n_x = self.scenario.state_box.dim
+        try:
+            out = self._f(np.array(x, dtype=np.float64), np.array(u, dtype=np.float64))
+            xn = np.asarray(out, dtype=np.float64)
+        except Exception as exc:
+            raise DynamicsError(f"{self.dynamics_name}(x, u) raised {type(exc).__name__}: {exc} "
+                                f"(x = {np.round(x, 6).tolist()}, u = {np.round(u, 6).tolist()})") from None
+        if xn.shape != (n_x,):
+            raise DynamicsError(f"{self.dynamics_name}(x, u) returned shape {xn.shape}, expected ({n_x},)")
+        if not np.all(np.isfinite(xn)):
+            raise DynamicsError(f"{self.dynamics_name}(x, u) returned a non-finite state {xn.tolist()}")
+        return xn

@@ -1,0 +1,144 @@
+"""Custom systems from a map file (issue 12 item 2): system = "custom" with a [model] table."""
+from __future__ import annotations
+
+import json
+import shutil
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rrtguard.cli import main
+from rrtguard.systems import CustomPlatform, DynamicsError, load_scenario, make_platform
+from rrtguard.tracking import RunStatus, track
+
+DATA = Path(__file__).parent / "data"
+MAP = DATA / "double_integrator.toml"
+
+
+def _map(tmp_path: Path, model: str = 'file = "double_integrator.npz"', extra: str = "", name="m.toml") -> Path:
+    """A copy of the double-integrator map in tmp_path with its [model] table replaced."""
+    shutil.copy(DATA / "double_integrator.npz", tmp_path / "double_integrator.npz")
+    text = MAP.read_text()
+    start, end = text.index("\n[model]") + 1, text.index("\n[bounds]") + 1
+    p = tmp_path / name
+    p.write_text(text[:start] + "[model]\n" + model + "\n\n" + text[end:] + extra)
+    return p
+
+
+def _bad(tmp_path, capsys, map_path, *needles):
+    out = tmp_path / "out"
+    code = main(["--quiet", "plan-and-track", str(map_path), "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2, err
+    assert len(err.splitlines()) == 1 and err.startswith("rrtguard: error: "), err
+    for n in needles:
+        assert n in err, err
+    assert not out.exists(), "nothing may be written on bad input"
+    return err
+
+
+def test_scenario_is_plane_aware():
+    sc = load_scenario(MAP)
+    assert sc.system == "custom" and sc.state_box.dim == 4 and sc.control_box.dim == 2 and sc.plane == (0, 1)
+    assert sc.plane_box.dim == 2
+    full = sc.state_obstacles()
+    assert all(b.dim == 4 for b in full)
+    np.testing.assert_array_equal(full[0].lower[2:], sc.state_box.lower[2:])
+    p = make_platform(sc)
+    assert isinstance(p, CustomPlatform) and p.plane_dims == (0, 1) and p.additive_model_error
+    assert p.model.n_in == 6 and p.model.n_out == 4
+
+
+def test_other_plane_and_full_obstacles(tmp_path):
+    # the plane (0, 2): a state (p_x, v_x, p_y, v_y) reordered; a full-state obstacle only at high speed
+    p = _map(tmp_path, 'file = "double_integrator.npz"\nplane = [1, 0]',
+             "\n[[obstacles]]\nlower = [0.0, 4.0, 0.5, -1.0]\nupper = [1.0, 5.0, 1.0, 1.0]\n")
+    sc = load_scenario(p)
+    assert sc.plane == (1, 0)
+    np.testing.assert_array_equal(sc.plane_box.lower, sc.state_box.lower[[1, 0]])
+    assert sc.full_obstacles[-1] is not None and sc.full_obstacles[0] is None
+    plat = make_platform(sc)
+    assert plat.collides([0.5, 4.5, 0.7, 0.0]) and not plat.collides([0.5, 4.5, 0.2, 0.0])
+    assert plat.plane_point([1.0, 2.0, 3.0, 4.0]).tolist() == [2.0, 1.0]
+
+
+def test_model_table_only_for_systems_that_use_it(tmp_path):
+    robot = Path(__file__).parent.parent / "maps" / "robot_maze.toml"
+    p = tmp_path / "r.toml"
+    p.write_text(robot.read_text() + '\n[model]\nfile = "x.npz"\n')
+    with pytest.raises(ValueError, match=r"\[model\]"):
+        load_scenario(p)
+
+
+def test_missing_model_file(tmp_path, capsys):
+    _bad(tmp_path, capsys, _map(tmp_path, 'file = "nope.npz"'), "m.toml", "[model] file", "nope.npz")
+
+
+def test_missing_model_key(tmp_path, capsys):
+    _bad(tmp_path, capsys, _map(tmp_path, 'plane = [0, 1]'), "[model] file", "missing")
+
+
+def test_model_of_the_wrong_size(tmp_path, capsys):
+    from rrtguard.model import ReluMLP
+
+    ReluMLP([(np.eye(5), np.zeros(5)), (np.ones((4, 5)), np.zeros(4))]).save(tmp_path / "small.npz")
+    _bad(tmp_path, capsys, _map(tmp_path, 'file = "small.npz"'), "[model] file", "5 inputs", "6 inputs")
+
+
+@pytest.mark.parametrize("plane, needle", [("[0, 4]", "0..3"), ("[1, 1]", "differ"), ("[0]", "two state indices"),
+                                           ('["a", "b"]', "two state indices")])
+def test_bad_plane(tmp_path, capsys, plane, needle):
+    _bad(tmp_path, capsys, _map(tmp_path, f'file = "double_integrator.npz"\nplane = {plane}'), "[model] plane", needle)
+
+
+def test_dynamics_cannot_be_imported(tmp_path, capsys):
+    _bad(tmp_path, capsys, _map(tmp_path, 'file = "double_integrator.npz"\ndynamics = "no_such_mod_xyz:step"'),
+         "[model] dynamics", "no_such_mod_xyz")
+    (tmp_path / "dyn_ok.py").write_text("def other(x, u):\n    return x\n")
+    _bad(tmp_path, capsys, _map(tmp_path, 'file = "double_integrator.npz"\ndynamics = "dyn_ok:step"'),
+         "[model] dynamics", "no function 'step'")
+    _bad(tmp_path, capsys, _map(tmp_path, 'file = "double_integrator.npz"\ndynamics = "not a spec"'),
+         "[model] dynamics", "module:function")
+
+
+@pytest.mark.parametrize("body, needle", [("raise RuntimeError('boom')", "boom"), ("return x[:3]", "shape (3,)"),
+                                          ("return x * float('nan')", "non-finite")])
+def test_dynamics_checked_at_build(tmp_path, capsys, body, needle):
+    mod = f"dyn_{abs(hash(body)) % 10**8}"
+    (tmp_path / f"{mod}.py").write_text(f"def step(x, u):\n    {body}\n")
+    _bad(tmp_path, capsys, _map(tmp_path, f'file = "double_integrator.npz"\ndynamics = "{mod}:step"'),
+         "[model] dynamics", "start state", needle)
+
+
+def test_dynamics_failing_at_run_time_is_an_error(tmp_path):
+    (tmp_path / "dyn_late.py").write_text(textwrap.dedent("""
+        import numpy as np
+        A = np.eye(4); A[0, 2] = A[1, 3] = 0.1
+        B = np.zeros((4, 2)); B[0, 0] = B[1, 1] = 0.005; B[2, 0] = B[3, 1] = 0.1
+        def step(x, u):
+            if x[0] > 1.2:
+                raise ValueError("left the calibrated range")
+            return A @ x + B @ u
+    """))
+    p = make_platform(load_scenario(_map(tmp_path, 'file = "double_integrator.npz"\ndynamics = "dyn_late:step"')))
+    assert not p.additive_model_error   # the user's f is the truth: no extra error
+    with pytest.raises(DynamicsError, match="calibrated"):
+        p.step([1.5, 1.0, 0.0, 0.0], [0.0, 0.0])
+    ref = np.array([[1.0 + 0.1 * k, 1.0, 1.0, 0.0] for k in range(1, 8)])
+    tr = track(p, ref, seed=0, max_steps=50)
+    assert tr.status == RunStatus.ERROR and "calibrated" in tr.message and "true system failed" in tr.message
+    assert tr.collisions == 0
+
+
+def test_custom_plan_and_track_reaches_goal(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = main(["--quiet", "plan-and-track", str(MAP), "--out", str(out), "--seed", "1", "--disturbance", "corners"])
+    s = json.loads((out / "summary.json").read_text())
+    assert code == 0, s["message"]
+    assert s["system"] == "custom" and s["reached_goal"] and s["collisions"] == 0 and s["box_escapes"] == 0
+    for r in json.loads((out / "trace.json").read_text()):
+        lo, hi, xn = map(np.asarray, (r["box_lower"], r["box_upper"], r["x_next"]))
+        assert np.all(lo <= xn) and np.all(xn <= hi)   # every true next state in its certified box
+    assert (out / "track.png").stat().st_size > 0
