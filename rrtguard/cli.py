@@ -151,6 +151,10 @@ def cmd_plan_and_track(args) -> int:
     _json(out / "trace.json", tr.trace_json())
     _json(out / "summary.json", summary)
     plot_track(platform, result, tr, out / "track.png")
+    if getattr(args, "animate", False):
+        from .plotting import animate_track
+
+        animate_track(platform, result, tr, out / "track.gif")
     g = summary["guard_ms"]
     print(f"rrtguard: {tr.status}: {tr.message}; collisions {tr.collisions}, box escapes {tr.box_escapes}, "
           f"guard {g['median']:.2f} ms median / {g['p90']:.2f} ms p90; wrote {out}/")
@@ -295,6 +299,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "sizes are checked against the map")
     pt.add_argument("--plan-time", type=float, metavar="S",
                     help="planner time limit in seconds (default: the map's [planner] time_limit, else the system's)")
+    pt.add_argument("--animate", action="store_true",
+                    help="also write track.gif: the certified boxes appearing step by step, the true states and "
+                         "the body (at most 200 frames)")
     pt.set_defaults(func=cmd_plan_and_track)
 
     tr = sub.add_parser("train", help="train the car's 8-4 ReLU network and bound its error eps_x",

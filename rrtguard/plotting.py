@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["new_axes", "draw_obstacles", "draw_task", "draw_tree", "draw_path", "draw_bodies", "plot_plan", "plot_track",
+           "animate_track",
            "save"]
 
 OBSTACLE_STYLE = {"facecolor": "#f4a261", "edgecolor": "#9c4f14", "linewidth": 0.8, "alpha": 0.9}
@@ -190,3 +191,51 @@ def _zoom(ax, platform, recs, span: float = 1.6, steps: int = 6) -> None:
     ref = np.array([r["x_ref"][:2] for r in part])
     iax.plot(ref[:, 0], ref[:, 1], "o", color="#d62828", ms=2)
     ax.indicate_inset_zoom(iax, edgecolor="0.3")
+
+
+def animate_track(platform, plan, trace, path_gif, max_frames: int = 200, fps: int = 10) -> Path:
+    """An animated GIF of the closed loop (matplotlib.animation, Pillow writer): the reference path, the
+    certified boxes appearing step by step, the true states and the body (``Platform.outline``).  Long runs
+    are subsampled to at most ``max_frames`` frames (every box up to a frame's step is drawn on it)."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.collections import PolyCollection
+    from matplotlib.patches import Polygon
+
+    sc = platform.scenario
+    recs = trace.trace_json()
+    fig, ax = new_axes(platform, size=5.0, title=f"{sc.name}: {trace.status} in {trace.steps} steps")
+    draw_obstacles(ax, sc)
+    ref = np.asarray(plan.reference)
+    if len(ref):
+        pts = platform.plane_point(np.vstack([np.asarray(sc.start, float)[None], ref]))
+        ax.plot(pts[:, 0], pts[:, 1], "-", color="0.3", lw=1.0, zorder=3, label="reference path")
+    draw_task(ax, sc)
+    lo = platform.plane_point(np.array([r["box_lower"] for r in recs])) if recs else np.zeros((0, 2))
+    hi = platform.plane_point(np.array([r["box_upper"] for r in recs])) if recs else np.zeros((0, 2))
+    quads = [[(a[0], a[1]), (b[0], a[1]), (b[0], b[1]), (a[0], b[1])] for a, b in zip(lo, hi)]
+    xs = platform.plane_point(np.array([recs[0]["x"]] + [r["x_next"] for r in recs])) if recs else np.zeros((0, 2))
+    boxes = PolyCollection([], facecolors=(0.2, 0.7, 0.3, 0.15), edgecolors=(0.1, 0.5, 0.2, 0.8), linewidths=0.5,
+                           zorder=5, label="certified boxes")
+    ax.add_collection(boxes)
+    (line,) = ax.plot([], [], "-", color="#1d4ed8", lw=0.8, zorder=6, label="true states")
+    body = Polygon(np.zeros((3, 2)), closed=True, fill=False, edgecolor="#264653", lw=0.9, zorder=7, visible=False)
+    ax.add_patch(body)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, framealpha=0.9)
+    n = len(recs)
+    frames = np.unique(np.linspace(0, n, min(max(int(max_frames), 2), n + 1)).astype(int)) if n else np.array([0])
+
+    def draw(k):
+        boxes.set_verts(quads[:k])
+        line.set_data(xs[: k + 1, 0], xs[: k + 1, 1])
+        outline = platform.outline(recs[k - 1]["x_next"] if k else sc.start) if n else None
+        if outline is not None:
+            body.set_xy(outline)
+            body.set_visible(True)
+        return boxes, line, body
+
+    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
+    path = Path(path_gif)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    anim.save(path, writer=PillowWriter(fps=fps), dpi=80)
+    _plt().close(fig)
+    return path

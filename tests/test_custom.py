@@ -142,3 +142,34 @@ def test_custom_plan_and_track_reaches_goal(tmp_path, capsys):
         lo, hi, xn = map(np.asarray, (r["box_lower"], r["box_upper"], r["x_next"]))
         assert np.all(lo <= xn) and np.all(xn <= hi)   # every true next state in its certified box
     assert (out / "track.png").stat().st_size > 0
+
+
+def test_animate_writes_a_gif(tmp_path):
+    from PIL import Image
+
+    out = tmp_path / "anim"
+    code = main(["--quiet", "plan-and-track", str(MAP), "--out", str(out), "--animate", "--max-steps", "12"])
+    assert code in (0, 1)
+    gif = out / "track.gif"
+    with Image.open(gif) as im:
+        assert im.format == "GIF" and im.n_frames >= 5
+
+
+def test_animate_track_subsamples_and_draws_the_body(tmp_path):
+    from PIL import Image
+
+    from rrtguard.plotting import animate_track
+    from rrtguard.planning.rrt import PlanResult
+    from rrtguard.systems import load_scenario as load
+    from rrtguard.tracking import track as run
+
+    car = make_platform(load(Path(__file__).parent.parent / "maps" / "car_maze.toml"))
+    x0 = np.asarray(car.scenario.start, float)
+    ref = np.array([x0 + [0.3 * k, 0.0, 0.0] for k in range(1, 40)])
+    tr = run(car, ref, max_steps=30)
+    plan = PlanResult(nodes=np.vstack([x0, ref]), parents=np.arange(-1, 39), edges=np.zeros((0, 2), int),
+                      controls=np.zeros((0, 2)), path=np.arange(40), reference=ref, solved=True, plan_s=0.0,
+                      n_nodes=40, n_edges=0, path_length_l1=0.0)
+    gif = animate_track(car, plan, tr, tmp_path / "car.gif", max_frames=8)
+    with Image.open(gif) as im:
+        assert 2 <= im.n_frames <= 8
