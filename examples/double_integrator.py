@@ -3,8 +3,8 @@
     python examples/double_integrator.py [--out runs/double_integrator.png]
 
 x = (p_x, p_y, v_x, v_y), u = (a_x, a_y), x+ = A x + B (u - 0.3 v|v|) with dt = 0.1 (the true system, with
-quadratic drag, unknown to the guard).  A small ReLU net is fitted to ~2k sampled transitions with PyTorch (a few seconds); its error bound
-eps_x is the largest error on 20k fresh samples times a safety factor 1.5 -- an EMPIRICAL bound, not a proof
+quadratic drag, unknown to the guard).  A small ReLU net is fitted to ~2k sampled transitions with PyTorch
+(a few seconds); its error bound eps_x is the largest error on 20k fresh samples times a safety factor 1.5 -- an EMPIRICAL bound, not a proof
 (``rrtguard.learning.bound`` shows how the car's eps_x is made rigorous).  A nominal controller heads
 straight for a goal behind a wall (p_x >= 3); ``SafetyGuard.filter`` with a horizon long enough to brake
 replaces each of its actions by the closest certified one.  Prints the interventions, the minimum
@@ -76,7 +76,10 @@ def empirical_eps_x(model: ReluMLP, n: int = 20_000, factor: float = 1.5, seed: 
     return factor * np.max(np.abs(model.step(x, u) - true_step(x, u)), axis=0)
 
 
-def nominal(x, goal=np.array([3.5, 0.5])):
+GOAL = np.array([3.5, 0.5])
+
+
+def nominal(x, goal=GOAL):
     """A PD controller toward a goal behind the wall: it drives straight into it."""
     return np.clip(4.0 * (goal - x[:2]) - 3.0 * x[2:], U.lower + EPS_U, U.upper - EPS_U)
 

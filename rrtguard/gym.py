@@ -15,7 +15,8 @@ action), ``intervened`` (u_safe differs from u_nominal, or no certified control 
 from __future__ import annotations
 
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np

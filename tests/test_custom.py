@@ -158,8 +158,8 @@ def test_animate_writes_a_gif(tmp_path):
 def test_animate_track_subsamples_and_draws_the_body(tmp_path):
     from PIL import Image
 
-    from rrtguard.plotting import animate_track
     from rrtguard.planning.rrt import PlanResult
+    from rrtguard.plotting import animate_track
     from rrtguard.systems import load_scenario as load
     from rrtguard.tracking import track as run
 

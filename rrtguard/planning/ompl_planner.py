@@ -4,7 +4,8 @@ this module only when planning runs.
 Like OMPL's own planners it reads its query from the problem definition: the start from the planner input
 states (``getPlannerInputStates().nextStart()``) and the goal from ``getProblemDefinition().getGoal()``, an
 ``ob.GoalState`` whose state's plane entries (the tree's ``plane``, default the first two) are the goal position
-and whose threshold is the goal tolerance (l1 over the plane, the tree's metric; its other entries are ignored).  The solution
+and whose threshold is the goal tolerance (l1 over the plane, the tree's metric; its other entries are ignored).
+The solution
 path goes back into the problem definition as an ``oc.PathControl``.
 
 OMPL 2.0.1 facts this relies on (see the notes on the OMPL 2 Python bindings):

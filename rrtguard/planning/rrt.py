@@ -384,13 +384,15 @@ def plan(scenario: Scenario, model: ReluMLP, settings: PlannerSettings | None = 
     model.check_io(n_x, n_u, where=model.name)
     st = settings if settings is not None else PlannerSettings().resolve(scenario.planner)
     P = tuple(scenario.plane)
-    obstacles = scenario.state_obstacles() if any(f is not None for f in scenario.full_obstacles) else scenario.obstacles
+    full = any(f is not None for f in scenario.full_obstacles)
+    obstacles = scenario.state_obstacles() if full else scenario.obstacles
     safe = SafeSet(scenario.state_box, obstacles, st.clearance, state_filter, plane=P)
     if np.any(safe.lower > safe.upper):
         raise PlanningError(f"clearance {st.clearance} leaves no room inside the state box {scenario.state_box}")
     hw = float(st.heading_weight)
     weights = (1.0, 1.0) + ((hw,) if n_x >= 3 and hw > 0 else ())
-    tree = ReachTree(model, scenario.control_box, safe, SafeSet(scenario.state_box, obstacles, 0.0, state_filter, plane=P),
+    goal_safe = SafeSet(scenario.state_box, obstacles, 0.0, state_filter, plane=P)
+    tree = ReachTree(model, scenario.control_box, safe, goal_safe,
                      control_grid(scenario.control_box, st.grid), steer=st.steer, weights=weights, plane=P)
 
     from ompl import base as ob, control as oc
