@@ -6,9 +6,9 @@ x = (p_x, p_y, v_x, v_y), u = (a_x, a_y), x+ = A x + B (u - 0.3 v|v|) with dt = 
 quadratic drag, unknown to the guard).  A small ReLU net is fitted to ~2k sampled transitions with PyTorch
 (a few seconds); its error bound eps_x is the largest error on 20k fresh samples times a safety factor 1.5 --
 an EMPIRICAL bound, not a proof (``rrtguard.learning.bound`` shows how the car's eps_x is made rigorous).
-A nominal controller heads straight for a goal behind a wall (p_x >= 3); ``SafetyGuard.filter`` with a horizon long enough to brake
-replaces each of its actions by the closest certified one.  Prints the interventions, the minimum
-clearance to the wall and the time per filtered step, and plots where the filter intervened.
+A nominal controller heads straight for a goal behind a wall (p_x >= 3); ``SafetyGuard.filter`` with a horizon
+long enough to brake replaces each of its actions by the closest certified one. Prints the interventions, the
+minimum clearance to the wall and the time per filtered step, and plots where the filter intervened.
 """
 from __future__ import annotations
 
