@@ -52,14 +52,16 @@ def safety(maps, out: Path, min_steps: int, workers: int, max_steps: int, batch:
               f"errors {s['errors']}")
         print(f"   collisions {s['collisions']}, box escapes {s['box_escapes']}, infeasible guard calls "
               f"{s['infeasible_steps']}, min clearance {_fmt(s['min_clearance'], 6)}")
-        print(f"   guard {s['guard_calls']} calls: median {_fmt(s['guard_ms_median'])} ms, p99 {_fmt(s['guard_ms_p99'])} ms, "
-              f"max {_fmt(s['guard_ms_max'])} ms")
+        print(f"   guard {s['guard_calls']} calls: median {_fmt(s['guard_ms_median'])} ms, "
+              f"p99 {_fmt(s['guard_ms_p99'])} ms, max {_fmt(s['guard_ms_max'])} ms")
         for mode, m in s["by_mode"].items():
-            print(f"   {mode:12s} runs {m['runs']:4d} steps {m['steps']:6d} reached {m['reached']:4d} stuck {m['stuck']:3d} "
-                  f"collisions {m['collisions']} escapes {m['box_escapes']} min clearance {_fmt(m['min_clearance'], 6)} "
-                  f"guard median {_fmt(m['guard_ms_median'])} ms p99 {_fmt(m['guard_ms_p99'])} ms")
+            print(f"   {mode:12s} runs {m['runs']:4d} steps {m['steps']:6d} reached {m['reached']:4d} "
+                  f"stuck {m['stuck']:3d} collisions {m['collisions']} escapes {m['box_escapes']} "
+                  f"min clearance {_fmt(m['min_clearance'], 6)} guard median {_fmt(m['guard_ms_median'])} ms "
+                  f"p99 {_fmt(m['guard_ms_p99'])} ms")
         for r in s["not_reached"][:20]:
-            print(f"   not reached: seed {r['seed']} {r['mode']}: {r['status']} after {r['steps']} steps: {r['message']}")
+            print(f"   not reached: seed {r['seed']} {r['mode']}: {r['status']} after {r['steps']} steps: "
+                  f"{r['message']}")
         if len(s["not_reached"]) > 20:
             print(f"   ... and {len(s['not_reached']) - 20} more (see {d}/campaign.json)")
     return figures
@@ -85,8 +87,9 @@ def scaling(mp: str, n_runs: int, max_steps: int) -> dict:
             wall = time.perf_counter() - t0
         finally:
             shutil.rmtree(d, ignore_errors=True)
-        rates[label] = {"runs": s["runs"], "steps": s["steps"], "wall_s": wall, "runs_per_minute": 60 * s["runs"] / wall,
-                        "steps_per_second": s["steps"] / wall, "collisions": s["collisions"],
+        rates[label] = {"runs": s["runs"], "steps": s["steps"], "wall_s": wall,
+                        "runs_per_minute": 60 * s["runs"] / wall, "steps_per_second": s["steps"] / wall,
+                        "collisions": s["collisions"],
                         "box_escapes": s["box_escapes"], "guard_ms_median": s["guard_ms_median"]}
         print(f"   {label:28s} {s['runs']} runs, {s['steps']} steps in {wall:6.1f} s: "
               f"{60 * s['runs'] / wall:6.1f} runs/min, {s['steps'] / wall:6.1f} steps/s, guard median "
@@ -97,7 +100,7 @@ def scaling(mp: str, n_runs: int, max_steps: int) -> dict:
     timed("2 workers (process pool)", workers=2)
     timed("2-worker Dask LocalCluster", cluster=True)
     base = rates["1 worker (in-process)"]["runs_per_minute"]
-    for k, v in rates.items():
+    for v in rates.values():
         v["speedup"] = v["runs_per_minute"] / base
     print("   speed-up over 1 worker: " + ", ".join(f"{k}: {v['speedup']:.2f}x" for k, v in rates.items()))
     return rates

@@ -151,7 +151,8 @@ class Box:
 
     # -- misc ------------------------------------------------------------------------------
     def __eq__(self, other) -> bool:
-        return isinstance(other, Box) and np.array_equal(self.lower, other.lower) and np.array_equal(self.upper, other.upper)
+        return (isinstance(other, Box) and np.array_equal(self.lower, other.lower)
+                and np.array_equal(self.upper, other.upper))
 
     def __hash__(self):
         return hash((self.lower.tobytes(), self.upper.tobytes()))

@@ -230,7 +230,8 @@ def latest_by_key(records: Iterable[dict]) -> dict:
 
 # -- aggregation --------------------------------------------------------------------------
 def _stats(records: list[dict]) -> dict:
-    g = np.concatenate([np.asarray(r.get("guard_ms_samples") or [], float) for r in records]) if records else np.zeros(0)
+    g = (np.concatenate([np.asarray(r.get("guard_ms_samples") or [], float) for r in records]) if records
+         else np.zeros(0))
     clear = [r["min_clearance"] for r in records if r.get("min_clearance") is not None]
     status = [r["status"] for r in records]
     te = [r["tracking_error"] for r in records if (r.get("tracking_error") or {}).get("mean") is not None]
@@ -312,7 +313,8 @@ def plot_campaign(records: list[dict], path) -> None:
     a2.set_ylabel("calls")
     a2.legend(fontsize=8)
     fig.suptitle(f"campaign: {len(records)} runs, {sum(r['steps'] for r in records)} steps, "
-                 f"{sum(r['collisions'] for r in records)} collisions, {sum(r['box_escapes'] for r in records)} box escapes")
+                 f"{sum(r['collisions'] for r in records)} collisions, "
+                 f"{sum(r['box_escapes'] for r in records)} box escapes")
     fig.tight_layout()
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=110)
@@ -394,7 +396,8 @@ def _dask(todo: list[RunSpec], scheduler: str | None, client) -> Iterator[dict]:
         tag = os.urandom(4).hex()
         futs = []
         for s in todo:
-            hint = {"workers": [names[groups[(s.map, s.seed)] % len(names)]], "allow_other_workers": True} if names else {}
+            hint = ({"workers": [names[groups[(s.map, s.seed)] % len(names)]], "allow_other_workers": True}
+                    if names else {})
             futs.append(client.submit(run_one, s, pure=False, key=f"rrtguard-run-{Path(s.map).stem}-{s.seed}-"
                                       f"{s.mode}-{tag}", **hint))
         try:

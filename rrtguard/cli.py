@@ -143,7 +143,8 @@ def cmd_plan_and_track(args) -> int:
                        infeasible_steps=tr.infeasible_steps, fallback_steps=tr.fallback_steps,
                        guard_ms={k: v for k, v in tr.guard_ms_stats().items() if k in ("median", "p90", "max")},
                        plan_s=plan_s, tree_nodes=result.n_nodes, path_waypoints=len(result.reference),
-                       min_clearance=tr.min_clearance, tracking_error=tr.tracking_error_stats(), seed=args.seed, disturbance=args.disturbance,
+                       min_clearance=tr.min_clearance, tracking_error=tr.tracking_error_stats(), seed=args.seed,
+                       disturbance=args.disturbance,
                        encoding=platform.encoding,
                        guard_binaries=_stats([r.n_binaries for r in tr.records], ("median", "max")))
     if platform.body is not None:
@@ -248,17 +249,20 @@ def cmd_campaign(args) -> int:
 
 def cmd_train(args) -> int:
     if args.system != "car":
-        raise InputError(f"train: only the car has a learned model (the robot's net is hand-built), got {args.system!r}")
+        raise InputError(f"train: only the car has a learned model (the robot's net is hand-built), "
+                         f"got {args.system!r}")
     out = Path(args.out)
     if not out.parent.exists():
         raise InputError(f"--out {out}: folder {out.parent} does not exist")
     from .learning import save_car_model, train_car_model
     from .systems import CarKinematics
 
-    res = train_car_model(CarKinematics(), n_train=args.samples, epochs=args.epochs, seed=args.seed, progress=not args.quiet)
+    res = train_car_model(CarKinematics(), n_train=args.samples, epochs=args.epochs, seed=args.seed,
+                          progress=not args.quiet)
     save_car_model(res, out)
     print(f"rrtguard: wrote {out}: eps_x = {np.round(res.eps_x, 5).tolist()} "
-          f"(empirical train max {np.round(res.eps_x_train, 5).tolist()}, test max {np.round(res.eps_x_test, 5).tolist()})")
+          f"(empirical train max {np.round(res.eps_x_train, 5).tolist()}, "
+          f"test max {np.round(res.eps_x_test, 5).tolist()})")
     return EXIT_OK
 
 
@@ -285,7 +289,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "l1-shortest path in the tree), then track it in closed loop: each step the MILP guard picks "
                         "the control whose certified next-state box is safe and closest to the waypoint. Writes "
                         "summary.json, trace.json, plan.json, model.npz, plan.png and track.png to DIR. Exit code 0 "
-                        "when the goal is reached, 1 when the run is stuck, hits the step limit or cannot plan, 2 on bad "
+                        "when the goal is reached, 1 when the run is stuck, hits the step limit or cannot plan, "
+                        "2 on bad "
                         "input, 3 when the guard failed (status error: a bug, reported as such).")
     pt.add_argument("map", help="TOML map file (see maps/robot_maze.toml)")
     pt.add_argument("--out", default="runs/latest", metavar="DIR", help="output folder (default: runs/latest)")
@@ -325,7 +330,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(plan with that seed, then track), locally in a process pool or on a Dask cluster. "
                         "Each finished run is appended to DIR/runs.jsonl at once; rerunning the same command "
                         "skips finished runs. Writes DIR/campaign.json (aggregates) and DIR/campaign.png. Exit "
-                        "code 0 when no run collided or left its certified box; 1 otherwise; 3 when a run's guard failed (status "
+                        "code 0 when no run collided or left its certified box; 1 otherwise; 3 when a run's guard "
+                        "failed (status "
                         "error, named on stderr); 2 on bad input.")
     ca.add_argument("maps", nargs="+", metavar="MAP", help="TOML map files")
     ca.add_argument("--seeds", type=int, default=3, metavar="N", help="seeds 0..N-1 per map and mode (default 3)")

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["new_axes", "draw_obstacles", "draw_task", "draw_tree", "draw_path", "draw_bodies", "plot_plan", "plot_track",
+__all__ = ["new_axes", "draw_obstacles", "draw_task", "draw_tree", "draw_path", "draw_bodies", "plot_plan",
+           "plot_track",
            "animate_track", "save"]
 
 OBSTACLE_STYLE = {"facecolor": "#f4a261", "edgecolor": "#9c4f14", "linewidth": 0.8, "alpha": 0.9}

@@ -13,9 +13,9 @@ knows a system's name: everything system-specific comes from the ``Platform``.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from enum import Enum
-from typing import Callable
+from enum import StrEnum
 
 import numpy as np
 
@@ -25,7 +25,7 @@ from .systems.base import DynamicsError, Platform, draw_disturbance
 __all__ = ["RunStatus", "StepRecord", "TrackResult", "track", "polyline_distance"]
 
 
-class RunStatus(str, Enum):
+class RunStatus(StrEnum):
     """How a run ended (str-valued: JSON and comparisons with plain strings are unchanged)."""
 
     REACHED = "reached"
@@ -33,9 +33,6 @@ class RunStatus(str, Enum):
     STEP_LIMIT = "step_limit"
     ERROR = "error"            # the guard failed or disagreed with the loop's certificate: a bug, never "stuck"
     NO_PLAN = "no_plan"        # the planner found no path (set by the callers that plan)
-
-    def __str__(self) -> str:
-        return self.value
 
 
 @dataclass(frozen=True, kw_only=True)

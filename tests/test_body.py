@@ -52,7 +52,7 @@ def test_growth_is_sound_random_boxes():
     rng = np.random.default_rng(1)
     body = CarBody()
     checked = 0
-    for trial in range(60):
+    for _ in range(60):
         obstacles = []
         for _ in range(3):
             c = rng.uniform(-40, 40, 2)

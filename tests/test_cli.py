@@ -5,14 +5,15 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import ROBOT_MAZE
 
 from rrtguard.cli import main
 from rrtguard.model import ReluMLP
-from conftest import ROBOT_MAZE
 
 
 def run_cli(*args):
-    p = subprocess.run([sys.executable, "-m", "rrtguard.cli", "--quiet", *map(str, args)], capture_output=True, text=True)
+    p = subprocess.run([sys.executable, "-m", "rrtguard.cli", "--quiet", *map(str, args)], capture_output=True,
+                       text=True)
     return p.returncode, p.stdout, p.stderr
 
 

@@ -102,7 +102,8 @@ def test_grid_steering_on_small_map(tmp_path, seed):
 
 
 def test_closed_route_raises_planning_error(tmp_path):
-    text = SMALL + "[[obstacles]]\nlower = [-1.0, 0.7]\nupper = [0.7, 0.9]\n[[obstacles]]\nlower = [0.7, -1.0]\nupper = [0.9, 0.9]\n"
+    text = (SMALL + "[[obstacles]]\nlower = [-1.0, 0.7]\nupper = [0.7, 0.9]\n"
+            "[[obstacles]]\nlower = [0.7, -1.0]\nupper = [0.9, 0.9]\n")
     p = tmp_path / "closed.toml"
     p.write_text(text)
     sc = load_scenario(p)
@@ -348,7 +349,8 @@ def check_car_tree(sc, model, r, clearance, tol):
     U, X = sc.control_box, sc.state_box
     assert r.solved and np.abs(r.nodes[r.path[-1], :2] - sc.goal).sum() <= tol
     assert np.all(U.contains(r.controls))
-    np.testing.assert_allclose(model.step(r.nodes[r.edges[:, 0]], r.controls), r.nodes[r.edges[:, 1]], atol=1e-9, rtol=0)
+    np.testing.assert_allclose(model.step(r.nodes[r.edges[:, 0]], r.controls), r.nodes[r.edges[:, 1]],
+                               atol=1e-9, rtol=0)
     assert np.all(X.contains(r.nodes))
     import shapely
 

@@ -136,7 +136,8 @@ BAD = [
     (BASE + "[guard]\nhorizon = true\n", ["[guard]", "horizon", "integer >= 1"]),
     (BASE + "[guard]\nsteps = 3\n", ["[guard]", "steps", "unknown key"]),
     ("system = \"robot\"\n[bounds\n", ["not valid TOML"]),
-    (CAR.replace("eps_u = [0.01, 0.0087]", "eps_u = [0.01, 0.0087]\neps_x = [0.1, 0.1]"), ["[uncertainty]", "eps_x", "expected 3"]),
+    (CAR.replace("eps_u = [0.01, 0.0087]", "eps_u = [0.01, 0.0087]\neps_x = [0.1, 0.1]"),
+     ["[uncertainty]", "eps_x", "expected 3"]),
     (CAR.replace("start = [-40.0, -40.0, 0.0]", "start = [-40.0, -40.0, 4.0]"), ["[task]", "start", "outside"]),
 ]
 

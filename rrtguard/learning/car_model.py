@@ -37,7 +37,10 @@ _PASS_OFFSET = np.array([100.0, 100.0, 2.0 * np.pi, 10.0, 2.0])
 _N_LEARNED = (8, 4)
 
 
-def car_domain(eps_u=(0.01, np.deg2rad(0.5))) -> tuple[Box, Box]:
+_CAR_EPS_U = (0.01, float(np.deg2rad(0.5)))   # the paper's actuator bound: 0.01 m/s, 0.5 deg
+
+
+def car_domain(eps_u=_CAR_EPS_U) -> tuple[Box, Box]:
     """(X, U (+) W_u) of section 5: the state box, and the control box grown by the actuator bound.
 
     The actual control u~ + w_u may leave U by eps_u (the guard clips U_k to U, but a simulator that

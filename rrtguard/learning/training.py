@@ -103,8 +103,9 @@ def train_car_model(kinematics, n_train: int = 400_000, epochs: int = 60, seed: 
     Section 5: the paper minimises the MSE with SGD.  We use Adam on the MSE with the outputs weighted by
     1 / PAPER_EPS_X, then a second phase minimising the p-norm of err / PAPER_EPS_X over the batch, p = 8
     then 32 (a smooth stand-in for the max error, which is what eps_x measures).  Neurons that are dead or
-    always active are re-initialised during the first 40 % (``_revive``).  ``restarts`` independent inits; the one with the smallest
-    held-out max error (relative to PAPER_EPS_X) wins.  Tiny budgets (n_train ~ 2000, epochs ~ 2) run in a
+    always active are re-initialised during the first 40 % (``_revive``).  ``restarts`` independent inits; the
+    one with the smallest held-out max error (relative to PAPER_EPS_X) wins.  Tiny budgets (n_train ~ 2000,
+    epochs ~ 2) run in a
     few seconds.  ``eps_x`` is the rigorous ``bound_eps_x`` (grid ``bound_grid``), not a sample maximum.
     """
     check_kinematics(kinematics)

@@ -19,10 +19,11 @@ OMPL 2.0.1 facts this relies on (see the notes on the OMPL 2 Python bindings):
 from __future__ import annotations
 
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
-from ompl import base as ob, control as oc
+from ompl import base as ob
+from ompl import control as oc
 
 from ..boxes import Box
 

@@ -19,8 +19,8 @@ waypoint; for the car, the whole body keeps it (through ``rrtguard.body.guard_ob
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -40,7 +40,7 @@ class PlanningError(RuntimeError):
 
     ``partial`` holds the unsolved tree (a ``PlanResult`` with ``solved=False``) when the search ran."""
 
-    partial: "PlanResult | None" = None
+    partial: PlanResult | None = None
 
 
 @dataclass
@@ -76,14 +76,15 @@ class PlanResult:
                 "goal_error": self.goal_error, "seed": self.seed, "settings": dict(self.settings)}
 
     @classmethod
-    def from_json(cls, d: dict) -> "PlanResult":
+    def from_json(cls, d: dict) -> PlanResult:
         nodes = np.asarray(d["nodes"], dtype=np.float64)
         edges = np.asarray(d["edges"], dtype=np.int64).reshape(-1, 2)
         parents = -np.ones(len(nodes), dtype=np.int64)
         parents[edges[:, 1]] = edges[:, 0]
         path = np.asarray(d["path"], dtype=np.int64)
         return cls(nodes, parents, edges, np.asarray(d["controls"], dtype=np.float64).reshape(len(edges), -1), path,
-                   np.asarray(d["reference"], dtype=np.float64).reshape(-1, nodes.shape[1]), bool(d.get("solved", True)),
+                   np.asarray(d["reference"], dtype=np.float64).reshape(-1, nodes.shape[1]),
+                   bool(d.get("solved", True)),
                    float(d.get("plan_s", 0.0)), len(nodes), len(edges), float(d.get("path_length_l1", 0.0)),
                    int(d.get("iterations", 0)), float(d.get("goal_error", 0.0)), int(d.get("seed", 0)),
                    dict(d.get("settings", {})))
@@ -189,7 +190,8 @@ class ReachTree:
                  steer: str = "grid", weights=(1.0, 1.0), capacity: int = 1024, plane=(0, 1)):
         if steer not in ("clip", "grid"):
             raise ValueError(f"steer must be 'clip' or 'grid', got {steer!r}")
-        self.model, self.U, self.safe, self.goal_safe, self.grid, self.steer = model, control_box, safe, goal_safe, grid, steer
+        self.model, self.U, self.safe, self.goal_safe = model, control_box, safe, goal_safe
+        self.grid, self.steer = grid, steer
         self.n_x, self.n_u, self.K = model.n_out, control_box.dim, grid.shape[0]
         self.w = np.asarray(weights, dtype=np.float64)
         self.m = self.w.size
@@ -395,9 +397,10 @@ def plan(scenario: Scenario, model: ReluMLP, settings: PlannerSettings | None = 
     tree = ReachTree(model, scenario.control_box, safe, goal_safe,
                      control_grid(scenario.control_box, st.grid), steer=st.steer, weights=weights, plane=P)
 
-    from ompl import base as ob, control as oc
+    from ompl import base as ob
+    from ompl import control as oc
 
-    from .ompl_planner import ReachabilityGuidedRRT   # OMPL is imported only when planning
+    from .ompl_planner import ReachabilityGuidedRRT  # OMPL is imported only when planning
     space = ob.RealVectorStateSpace(n_x)
     b = ob.RealVectorBounds(n_x)
     b.low, b.high = scenario.state_box.lower.tolist(), scenario.state_box.upper.tolist()

@@ -16,8 +16,9 @@ A new system is one module with a ``Platform`` subclass and one line in the regi
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
@@ -222,7 +223,8 @@ class Platform:
         j = 0
         if self.policy.target_distance > 0 and prior is not None:
             c = self.plane_point(prior.center)
-            far = [i for i, w in enumerate(waypoints) if np.hypot(*(self.plane_point(w) - c)) >= self.policy.target_distance]
+            far = [i for i, w in enumerate(waypoints)
+                   if np.hypot(*(self.plane_point(w) - c)) >= self.policy.target_distance]
             j = far[0] if far else len(waypoints) - 1
         idx = np.minimum(np.arange(j, j + horizon), len(waypoints) - 1)
         return np.stack([waypoints[i] for i in idx])
