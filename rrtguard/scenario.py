@@ -228,20 +228,7 @@ def load_scenario(path, systems: dict[str, SystemSpec]) -> Scenario:
 def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None) -> Scenario:
     """Validate an already-parsed map (the dict ``tomllib`` gives); ``path`` only names the source in errors."""
     ctx = _Ctx(Path(path) if path is not None else Path("<map>"))
-    for k, v in doc.items():
-        if k not in _TABLES:
-            raise ctx.err(f"[{k}]", f"unknown top-level {'table' if isinstance(v, (dict, list)) else 'key'} "
-                          f"(allowed: {', '.join(sorted(_TABLES))})")
-    # -- system
-    if "system" not in doc:
-        raise ctx.err("system", f"missing key (system = one of {', '.join(map(repr, systems))})")
-    system = doc["system"]
-    if not isinstance(system, str) or system not in systems:
-        raise ctx.err("system", f"unknown system {_fmt(system)} (choose from {', '.join(map(repr, systems))})")
-    for k in ("name", "description"):
-        if k in doc and not isinstance(doc[k], str):
-            raise ctx.err(k, f"expected a string, got {_fmt(doc[k])}")
-    spec = systems[system]
+    system, spec = _system(ctx, doc, systems)
 
     # -- [bounds] (a system without fixed dimensions takes them from the lower bounds)
     b = _table(ctx, doc, "bounds", True)
@@ -256,9 +243,44 @@ def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None) -> 
     elif "model" in doc:
         raise ctx.err("[model]", f"the {system} system takes no [model] table (its model is its own; use --model "
                       f"FILE to replace it)")
-    plane = xs.project(list(plane_dims))
+    eps = _uncertainty(ctx, doc, spec, n_x, n_u)
+    obstacles, full_obstacles = _obstacles(ctx, doc, spec, xs, plane_dims)
+    start, goal = _task(ctx, doc, xs, plane_dims, obstacles, full_obstacles)
 
-    # -- [uncertainty]: a system may leave eps_x / eps_y to its model file / its sensor (SystemSpec)
+    # -- [[beacons]]
+    beacons = None
+    arr = _array(ctx, doc, "beacons")
+    if arr:
+        beacons = np.stack([_vector(ctx, f"[[beacons]] #{i + 1} position", t["position"], 2)
+                            for i, t in enumerate(arr)])
+        beacons.setflags(write=False)
+
+    planner, guard = _options(ctx, doc)
+    return Scenario(path=Path(path) if path is not None else None, system=system, state_box=xs, control_box=us,
+                    eps_x=eps["eps_x"], eps_y=eps["eps_y"], eps_u=eps["eps_u"], start=start, goal=goal,
+                    obstacles=obstacles, beacons=beacons, planner=planner, plane=plane_dims,
+                    full_obstacles=tuple(full_obstacles), model=model, guard=guard)
+
+
+def _system(ctx: _Ctx, doc: dict, systems: dict[str, SystemSpec]) -> tuple[str, SystemSpec]:
+    """The top-level keys: only known tables, a registered ``system``, string ``name`` / ``description``."""
+    for k, v in doc.items():
+        if k not in _TABLES:
+            raise ctx.err(f"[{k}]", f"unknown top-level {'table' if isinstance(v, (dict, list)) else 'key'} "
+                          f"(allowed: {', '.join(sorted(_TABLES))})")
+    if "system" not in doc:
+        raise ctx.err("system", f"missing key (system = one of {', '.join(map(repr, systems))})")
+    system = doc["system"]
+    if not isinstance(system, str) or system not in systems:
+        raise ctx.err("system", f"unknown system {_fmt(system)} (choose from {', '.join(map(repr, systems))})")
+    for k in ("name", "description"):
+        if k in doc and not isinstance(doc[k], str):
+            raise ctx.err(k, f"expected a string, got {_fmt(doc[k])}")
+    return system, systems[system]
+
+
+def _uncertainty(ctx: _Ctx, doc: dict, spec: SystemSpec, n_x: int, n_u: int) -> dict:
+    """[uncertainty]: eps_x, eps_y, eps_u >= 0; a system may leave eps_x / eps_y to its model file / sensor."""
     t = _table(ctx, doc, "uncertainty", True)
     eps = {}
     for key, n, req in (("eps_x", n_x, spec.needs_eps_x), ("eps_y", n_x, spec.needs_eps_y), ("eps_u", n_u, True)):
@@ -266,8 +288,13 @@ def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None) -> 
         if v is not None and np.any(v < 0):
             raise ctx.err(f"[uncertainty] {key}", f"must be >= 0, got {v.tolist()}")
         eps[key] = v
+    return eps
 
-    # -- [[obstacles]] (clipped to X's plane)
+
+def _obstacles(ctx: _Ctx, doc: dict, spec: SystemSpec, xs: Box, plane_dims) -> tuple[list, list]:
+    """[[obstacles]]: plane boxes (clipped to X's plane) and, per obstacle, its full-state box or None."""
+    n_x = xs.dim
+    plane = xs.project(list(plane_dims))
     obstacles, full_obstacles = [], []
     for i, o in enumerate(_array(ctx, doc, "obstacles")):
         where = f"[[obstacles]] #{i + 1}"
@@ -281,8 +308,13 @@ def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None) -> 
             raise ctx.err(where, f"the obstacle {box} lies entirely outside the state box {plane if n == 2 else xs}")
         obstacles.append(clipped if n == 2 else clipped.project(list(plane_dims)))
         full_obstacles.append(None if n == 2 else clipped)
+    return obstacles, full_obstacles
 
-    # -- [task]
+
+def _task(ctx: _Ctx, doc: dict, xs: Box, plane_dims, obstacles, full_obstacles):
+    """[task]: a full start state in X and a goal point in the plane, neither inside an obstacle."""
+    n_x = xs.dim
+    plane = xs.project(list(plane_dims))
     t = _table(ctx, doc, "task", True)
     start = _get(ctx, t, "task", "start", n_x)
     goal = _get(ctx, t, "task", "goal", 2)
@@ -294,22 +326,15 @@ def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None) -> 
                 raise ctx.err(f"[task] {key}", f"{p.tolist()} lies inside obstacle #{i + 1} {o}")
             if f is not None and key == "start" and f.contains(p):
                 raise ctx.err(f"[task] {key}", f"{p.tolist()} lies inside obstacle #{i + 1} {f}")
+    return start, goal
 
-    # -- [[beacons]]
-    beacons = None
-    arr = _array(ctx, doc, "beacons")
-    if arr:
-        beacons = np.stack([_vector(ctx, f"[[beacons]] #{i + 1} position", t["position"], 2)
-                            for i, t in enumerate(arr)])
-        beacons.setflags(write=False)
 
-    # -- [planner] (optional planner settings, defaults live in rrtguard.planning)
+def _options(ctx: _Ctx, doc: dict) -> tuple[dict, dict]:
+    """The optional [planner] settings (kinds from ``PlannerSettings``) and [guard] horizon (an integer >= 1)."""
     planner = {}
     t = _table(ctx, doc, "planner", False)
     for k, v in (t or {}).items():
         planner[k] = _setting(ctx, f"[planner] {k}", k, v)
-
-    # -- [guard] (optional: horizon = the number of predicted boxes N of the guard, an integer >= 1)
     guard = {}
     t = _table(ctx, doc, "guard", False)
     if t and "horizon" in t:
@@ -317,11 +342,7 @@ def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None) -> 
         if isinstance(h, bool) or not isinstance(h, int) or h < 1:
             raise ctx.err("[guard] horizon", f"must be an integer >= 1, got {_fmt(h)}")
         guard["horizon"] = int(h)
-
-    return Scenario(path=Path(path) if path is not None else None, system=system, state_box=xs, control_box=us,
-                    eps_x=eps["eps_x"], eps_y=eps["eps_y"], eps_u=eps["eps_u"], start=start, goal=goal,
-                    obstacles=obstacles, beacons=beacons, planner=planner, plane=plane_dims,
-                    full_obstacles=tuple(full_obstacles), model=model, guard=guard)
+    return planner, guard
 
 
 def _dims(ctx: _Ctx, b: dict, spec: SystemSpec) -> tuple[int, int]:

@@ -24,6 +24,7 @@ from collections.abc import Callable
 import numpy as np
 from ompl import base as ob
 from ompl import control as oc
+from ompl import util as ou
 
 from ..boxes import Box
 
@@ -170,3 +171,59 @@ def _count(name: str, value) -> int:
     if isinstance(value, bool) or int(value) != value or value < 1:
         raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     return int(value)
+
+
+def simple_setup(scenario, model, is_valid, goal_tolerance: float) -> oc.SimpleSetup:
+    """OMPL's control-planning problem for ``scenario``: X and U as real-vector spaces, the net ``model`` as the
+    state propagator (one step per motion), ``is_valid(state vector)`` as the validity checker, and the
+    problem definition's start (the scenario's) and goal (its plane point, threshold ``goal_tolerance``)."""
+    X, U = scenario.state_box, scenario.control_box
+    n_x, n_u = X.dim, U.dim
+    space = ob.RealVectorStateSpace(n_x)
+    b = ob.RealVectorBounds(n_x)
+    b.low, b.high = X.lower.tolist(), X.upper.tolist()
+    space.setBounds(b)
+    cspace = oc.RealVectorControlSpace(space, n_u)
+    cb = ob.RealVectorBounds(n_u)
+    cb.low, cb.high = U.lower.tolist(), U.upper.tolist()
+    cspace.setBounds(cb)
+    ss = oc.SimpleSetup(cspace)
+
+    def read(s):
+        return np.array([s[m] for m in range(n_x)])
+
+    def propagate(s, u, duration, result):   # f~ itself, so OMPL's own path checks use the model
+        xn = model.step(read(s), np.array([u[m] for m in range(n_u)]))
+        for m in range(n_x):
+            result[m] = float(xn[m])
+
+    ss.setStateValidityChecker(lambda s: bool(is_valid(read(s))))
+    ss.setStatePropagator(propagate)
+    si = ss.getSpaceInformation()
+    si.setPropagationStepSize(1.0)
+    si.setMinMaxControlDuration(1, 1)
+    start = si.allocState()
+    for m in range(n_x):
+        start[m] = float(scenario.start[m])
+    ss.addStartState(start)
+    P = tuple(scenario.plane)
+    gstate = si.allocState()
+    for m in range(n_x):
+        gstate[m] = float(scenario.goal[P.index(m)]) if m in P else float(scenario.start[m])
+    ss.setGoalState(gstate, max(float(goal_tolerance), 1e-9))
+    return ss
+
+
+def solve_quietly(ss, time_limit: float) -> tuple[str, float]:
+    """``ss.solve(time_limit)`` with OMPL's info lines silenced; ("invalid_start" | "solved" | "unsolved", seconds)."""
+    level = ou.getLogLevel()
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)   # OMPL's "Info: solution found" lines are noise for the CLI
+    try:
+        t0 = time.perf_counter()
+        status = ss.solve(float(time_limit))
+        plan_s = time.perf_counter() - t0
+    finally:
+        ou.setLogLevel(level)
+    if status == ob.PlannerStatus.INVALID_START:
+        return "invalid_start", plan_s
+    return ("solved" if bool(status) else "unsolved"), plan_s

@@ -18,7 +18,6 @@ waypoint; for the car, the whole body keeps it (through ``rrtguard.body.guard_ob
 """
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -397,60 +396,20 @@ def plan(scenario: Scenario, model: ReluMLP, settings: PlannerSettings | None = 
     tree = ReachTree(model, scenario.control_box, safe, goal_safe,
                      control_grid(scenario.control_box, st.grid), steer=st.steer, weights=weights, plane=P)
 
-    from ompl import base as ob
-    from ompl import control as oc
-
-    from .ompl_planner import ReachabilityGuidedRRT  # OMPL is imported only when planning
-    space = ob.RealVectorStateSpace(n_x)
-    b = ob.RealVectorBounds(n_x)
-    b.low, b.high = scenario.state_box.lower.tolist(), scenario.state_box.upper.tolist()
-    space.setBounds(b)
-    cspace = oc.RealVectorControlSpace(space, n_u)
-    cb = ob.RealVectorBounds(n_u)
-    cb.low, cb.high = scenario.control_box.lower.tolist(), scenario.control_box.upper.tolist()
-    cspace.setBounds(cb)
-    ss = oc.SimpleSetup(cspace)
-
-    def read(s):
-        return np.array([s[m] for m in range(n_x)])
-
-    def propagate(s, u, duration, result):   # f~ itself, so OMPL's own path checks use the model
-        xn = model.step(read(s), np.array([u[m] for m in range(n_u)]))
-        for m in range(n_x):
-            result[m] = float(xn[m])
+    from .ompl_planner import ReachabilityGuidedRRT, simple_setup, solve_quietly  # OMPL only when planning
 
     # OMPL's validity is X_s = X minus the obstacles; the planner's clearance and filters apply to the tree
     # only (the start is exempt from them, and OMPL skips a start its checker rejects)
     valid = SafeSet(scenario.state_box, obstacles, plane=P)
-    ss.setStateValidityChecker(lambda s: bool(valid.contains_point(read(s))))
-    ss.setStatePropagator(propagate)
+    ss = simple_setup(scenario, model, valid.contains_point, st.goal_tolerance)
     si = ss.getSpaceInformation()
-    si.setPropagationStepSize(1.0)
-    si.setMinMaxControlDuration(1, 1)
-    start = si.allocState()
-    for m in range(n_x):
-        start[m] = float(scenario.start[m])
-    ss.addStartState(start)
-    gstate = si.allocState()
-    for m in range(n_x):
-        gstate[m] = float(scenario.goal[P.index(m)]) if m in P else float(scenario.start[m])
-    ss.setGoalState(gstate, max(float(st.goal_tolerance), 1e-9))
     planner = ReachabilityGuidedRRT(si, tree, np.random.default_rng(seed), progress, goal_bias=st.goal_bias,
                                     extend=st.extend, max_nodes=st.max_nodes)
     ss.setPlanner(planner)
-    from ompl import util as ou
-
-    level = ou.getLogLevel()
-    ou.setLogLevel(ou.LogLevel.LOG_WARN)   # OMPL's "Info: solution found" lines are noise for the CLI
-    try:
-        t0 = time.perf_counter()
-        status = ss.solve(float(st.time_limit))
-        plan_s = time.perf_counter() - t0
-    finally:
-        ou.setLogLevel(level)
-    if status == ob.PlannerStatus.INVALID_START:
+    status, plan_s = solve_quietly(ss, float(st.time_limit))
+    if status == "invalid_start":
         raise PlanningError(f"{scenario.name}: the start {scenario.start.tolist()} is outside X or in an obstacle")
-    if planner.goal_node < 0 or not bool(status):
+    if planner.goal_node < 0 or status != "solved":
         why = "node limit" if tree.n >= st.max_nodes else "time limit"
         err = PlanningError(f"{scenario.name}: no path to the goal {scenario.goal.tolist()} after {plan_s:.1f} s, "
                             f"{tree.n} tree nodes, {planner.iterations} samples ({why} reached; is the goal "
