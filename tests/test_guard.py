@@ -423,6 +423,39 @@ def test_filter_is_closest_certified_control(seed, hidden, n_obs, enc):
             assert r.objective <= best + 1e-6, (r.objective, best)
 
 
+# Found by test_filter_is_closest_certified_control (seed 58848, hidden (4, 3), n_obs 0, fast): HiGHS 1.16's
+# presolve cut off the optimum u = [1, -1] (0.738) of the compact MILP and reported u = [0.913, -0.906]
+# (0.908) optimal; a certified but suboptimal control.  The backend runs with presolve off.
+def test_filter_presolve_suboptimal_regression():
+    p = random_problem(58848, 2, (4, 3), 0)
+    rng = np.random.default_rng(58848)
+    u_nom, w = rng.uniform(-1.5, 1.5, 2), rng.uniform(0.2, 2.0, 2)
+    for compact in (True, False):
+        g = make_guard(p, u_weights=w)
+        g._spec = dataclasses.replace(g._spec, compact=compact)
+        r = g.filter(p["y"], p["eps_y"], u_nom)
+        assert r.ok and np.allclose(r.u, [1.0, -1.0], atol=1e-9), (compact, r.u)
+        assert abs(r.objective - np.dot(w, np.abs([1.0, -1.0] - u_nom))) < 1e-9
+
+
+@settings(max_examples=25, **SETTINGS)
+@given(seed=st.integers(0, 10**6), hidden=st.sampled_from([(4, 3), (5, 5)]), N=st.sampled_from([1, 2]),
+       filt=st.booleans())
+def test_compact_and_full_layout_optima_agree(seed, hidden, N, filt):
+    """solve and filter on the compact (highspy) and the full layout: the same optimum (both are exact)."""
+    p = random_problem(seed, 2, hidden, 0)
+    rng = np.random.default_rng(seed)
+    u_nom, w = rng.uniform(-1.5, 1.5, 2), rng.uniform(0.2, 2.0, 2)
+    out = []
+    for compact in (True, False):
+        g = make_guard(p, u_weights=w, horizon=N)
+        g._spec = dataclasses.replace(g._spec, compact=compact)
+        out.append(g.filter(p["y"], p["eps_y"], u_nom) if filt else g.solve(p["y"], p["eps_y"], p["x_ref"]))
+    assert out[0].status == out[1].status
+    if out[0].ok:
+        assert abs(out[0].objective - out[1].objective) < 1e-6, (out[0].objective, out[1].objective)
+
+
 @pytest.mark.parametrize("N", [1, 3])
 def test_filter_with_horizon_and_backends(N):
     for seed in range(3):
