@@ -25,22 +25,25 @@ __all__ = ["HighsBackend", "SolveOutcome", "highs_options"]
 BASE_SEARCH = {"mip_heuristic_run_feasibility_jump": False, "mip_heuristic_effort": 0.05,
                "mip_heuristic_run_rins": True, "mip_heuristic_run_rens": True,
                "mip_heuristic_run_root_reduced_cost": True, "mip_allow_cut_separation_at_nodes": True,
-               "mip_detect_symmetry": True, "mip_pscost_minreliable": 8, "mip_allow_restart": True}
+               "mip_detect_symmetry": True, "mip_pscost_minreliable": 8, "mip_allow_restart": True,
+               "presolve": "choose"}
 LEAN_SEARCH = {"mip_heuristic_run_feasibility_jump": False, "mip_heuristic_effort": 0.0,
                "mip_heuristic_run_rins": False, "mip_heuristic_run_rens": False,
                "mip_heuristic_run_root_reduced_cost": False, "mip_allow_cut_separation_at_nodes": False,
                "mip_detect_symmetry": False, "mip_pscost_minreliable": 0,
                # mip_allow_restart = False made HiGHS 1.16 return a suboptimal point as optimal (objective
                # 3.5952 vs 3.5892 on test_random_nets_sound_and_exact, seed 526, hidden (6, 5)): keep restarts
-               "mip_allow_restart": True}
+               "mip_allow_restart": True, "presolve": "off"}
 SMALL_MAX_BINARIES = 6
 # HiGHS 1.16's MIP presolve (its aggregator and probing reductions, also in the presolve of a restart) cuts
 # off the optimum of about 1 in 100 of these MILPs while the run still reports "optimal": the returned point
 # is feasible (so certified) but suboptimal, in the compact and the full layout alike (filter, random_problem
 # seed 58848, hidden (4, 3): 0.908 instead of 0.738; the same model with presolve off, or brute force over
 # its binaries, gives 0.738).  With presolve off no such case was seen in ~500 random models, at no cost in
-# solve time on these tiny MILPs; presolve is only used to re-check an "infeasible" claim.
-PRESOLVE = "off"
+# solve time on these MILPs: LEAN_SEARCH (more than SMALL_MAX_BINARIES free binaries) turns it off.  With a
+# handful of binaries (the robot: the control clip only) presolve stays on: there it halves HiGHS's time
+# (robot maze 4.7 -> 2.5 ms median per solve) and no such case was seen.  Either way an "infeasible" claim
+# is re-checked once with the other presolve setting.
 
 
 def search_options(n_binaries: int) -> dict:
@@ -52,7 +55,7 @@ def highs_options(time_limit: float | None, tol: float, n_binaries: int = 10**9)
     and the search settings for ``n_binaries`` free binaries."""
     opts = {"mip_feasibility_tolerance": tol, "primal_feasibility_tolerance": tol,
             "dual_feasibility_tolerance": tol, "mip_rel_gap": 0.0, "mip_abs_gap": 1e-10, "threads": 1,
-            "presolve": PRESOLVE, **search_options(n_binaries)}
+            **search_options(n_binaries)}
     if time_limit is not None:
         opts["time_limit"] = float(time_limit)
     return opts
@@ -120,13 +123,13 @@ class HighsBackend:
         if ms in self._infeasible or ms == self._maybe_inf:
             # HiGHS at tolerance 1e-9 can prove a feasible MILP infeasible (its propagation and conflicts
             # prune a valid region; tests/test_guard.py, paper regression; cf. ERGO-Code/HiGHS#3258). No
-            # certificate checks that claim, so re-check it once on another search path (presolve on; a
-            # point it finds is certified like any other).
-            h.setOptionValue("presolve", "on")
+            # certificate checks that claim, so re-check it once on another search path (the other presolve
+            # setting; a point it finds is certified like any other).
+            h.setOptionValue("presolve", "on" if search["presolve"] == "off" else "off")
             h.clearSolver()
             h.run()
             ms = h.getModelStatus()
-            h.setOptionValue("presolve", PRESOLVE)
+            h.setOptionValue("presolve", search["presolve"])
         solver_ms = (time.perf_counter() - t0) * 1e3
         if ms == self._ok:
             z = np.array(h.getSolution().col_value)
