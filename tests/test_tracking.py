@@ -95,3 +95,42 @@ def test_closed_route_never_collides():
     tr = track(setup, ref, seed=0, max_steps=150)
     assert tr.status in ("stuck", "step_limit") and tr.collisions == 0 and tr.box_escapes == 0
     _check_run(setup, tr) if tr.trace_json() else None
+
+
+class _BrokenGuard:
+    """A guard whose MILP fails (as a formulation bug would): every solve returns status error."""
+
+    horizon, cert_margin = 1, 1e-9
+
+    def __init__(self, real):
+        self.real = real
+
+    def solve(self, y, eps_y, x_ref):
+        from rrtguard.control import GuardResult, GuardStatus
+
+        return GuardResult(status=GuardStatus.ERROR, message="guard MILP failed: RuntimeError: boom (at x.py:1)")
+
+
+def test_a_guard_error_is_reported_as_error_never_stuck(robot_plan, tmp_path):
+    sc, setup, result = robot_plan
+    tr = track(setup, result.reference, seed=0, guard=_BrokenGuard(setup.make_guard()))
+    assert tr.status == "error" and tr.status != "stuck" and not tr.reached_goal
+    assert tr.steps == 0 and tr.infeasible_steps == 0      # nothing applied, no re-measuring of a bug
+    assert "boom" in tr.message and "the guard failed" in tr.message
+
+
+def test_a_campaign_with_an_errored_run_exits_3_and_names_it(tmp_path, monkeypatch, capsys):
+    from rrtguard.cli import main
+    from rrtguard.systems import base
+
+    real = base.Platform.make_guard
+    monkeypatch.setattr(base.Platform, "make_guard", lambda self, **kw: _BrokenGuard(real(self, **kw)))
+    code = main(["--quiet", "campaign", str(ROBOT_MAZE), "--seeds", "1", "--disturbance", "uniform",
+                 "--workers", "1", "--out", str(tmp_path / "c")])
+    err = capsys.readouterr().err
+    assert code == 3, err
+    assert "error in run" in err and "robot_maze.toml seed 0 uniform" in err and "boom" in err
+    import json
+
+    summary = json.loads((tmp_path / "c" / "campaign.json").read_text())
+    assert summary["errors"] == 1 and summary["stuck"] == 0
