@@ -143,6 +143,7 @@ def plot_track(platform, plan, trace, path_png) -> Path:
         quads = [[(a[0], a[1]), (b[0], a[1]), (b[0], b[1]), (a[0], b[1])] for a, b in zip(lo, hi)]
         ax.add_collection(PolyCollection(quads, facecolors=(0.2, 0.7, 0.3, 0.15), edgecolors=(0.1, 0.5, 0.2, 0.8),
                                          linewidths=0.5, zorder=5, label="certified boxes"))
+        _draw_predicted(ax, platform, recs)
         xs = platform.plane_point(np.array([recs[0]["x"]] + [r["x_next"] for r in recs]))
         ax.plot(xs[:, 0], xs[:, 1], "-", color="#1d4ed8", lw=0.7, zorder=6)
         ax.plot(xs[1:, 0], xs[1:, 1], "*", color="#1d4ed8", ms=2.5, zorder=6, label="true states $x_{k+1}$")
@@ -158,6 +159,23 @@ def plot_track(platform, plan, trace, path_png) -> Path:
     if platform.body is not None and recs:
         _zoom(ax, platform, recs)
     return save(fig, path_png)
+
+
+def _draw_predicted(ax, platform, recs, n_shown: int = 12) -> None:
+    """A horizon's predicted boxes B_2 .. B_N (dashed, purple) at ``n_shown`` evenly spread steps, when the
+    trace has them (horizon > 1): what the guard certified ahead of each applied step."""
+    from matplotlib.collections import PolyCollection
+
+    with_pred = [r for r in recs if "pred_lower" in r]
+    if not with_pred:
+        return
+    quads = []
+    for r in with_pred[::max(1, len(with_pred) // n_shown)]:
+        lo = platform.plane_point(np.array(r["pred_lower"][1:]))
+        hi = platform.plane_point(np.array(r["pred_upper"][1:]))
+        quads += [[(a[0], a[1]), (b[0], a[1]), (b[0], b[1]), (a[0], b[1])] for a, b in zip(lo, hi)]
+    ax.add_collection(PolyCollection(quads, facecolors="none", edgecolors=(0.45, 0.2, 0.65, 0.9), linewidths=0.6,
+                                     linestyles="--", zorder=5, label="predicted boxes $B_2 .. B_N$"))
 
 
 def _zoom(ax, platform, recs, span: float = 1.6, steps: int = 6) -> None:

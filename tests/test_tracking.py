@@ -134,3 +134,20 @@ def test_a_campaign_with_an_errored_run_exits_3_and_names_it(tmp_path, monkeypat
 
     summary = json.loads((tmp_path / "c" / "campaign.json").read_text())
     assert summary["errors"] == 1 and summary["stuck"] == 0
+
+
+def test_horizon_trace_records_and_plots_predicted_boxes(tmp_path):
+    """With a horizon N the trace holds the N predicted boxes of each step (B_1 is the certified box) and
+    track.png draws them (tests/test_guard.py samples true trajectories inside them)."""
+    sc = load_scenario(ROBOT_MAZE)
+    pf = make_platform(sc, horizon=3)
+    plan = pf.plan(seed=1)
+    tr = track(pf, plan.reference, seed=0, max_steps=40)
+    recs = tr.trace_json()
+    assert recs and all(np.asarray(r["pred_lower"]).shape == (3, 2) for r in recs)
+    for r in recs:
+        assert r["pred_lower"][0] == r["box_lower"] and r["pred_upper"][0] == r["box_upper"]
+    from rrtguard.plotting import plot_track
+
+    out = plot_track(pf, plan, tr, tmp_path / "track.png")
+    assert out.stat().st_size > 10_000
