@@ -278,6 +278,7 @@ def build_parser() -> argparse.ArgumentParser:
         "obstacle despite model error (eps_x), measurement noise (eps_y) and actuator disturbance (eps_u)."),
         epilog="Examples:\n  rrtguard plan-and-track maps/robot_maze.toml --out runs/robot\n"
                "  rrtguard plan-and-track maps/car_maze.toml --out runs/car --disturbance corners\n"
+               "  rrtguard plan-and-track maps/double_integrator.toml --out runs/di --horizon 3 --animate\n"
                "  rrtguard train car --out car.npz\n"
                "  rrtguard campaign maps/robot_maze.toml maps/car_maze.toml --seeds 10 --workers 2 --out runs/campaign",
         formatter_class=argparse.RawDescriptionHelpFormatter)
