@@ -56,7 +56,6 @@ class CustomPlatform(Platform):
         self.state_names = tuple(f"x{i}" for i in range(n_x))
         self.control_names = tuple(f"u{i}" for i in range(n_u))
         self.plane_labels = tuple(f"$x_{i}$" for i in scenario.plane)
-        self.planner_defaults = self._defaults(scenario)
         super().__init__(scenario, model, eps_x, **kw)
         self.dynamics_name = (scenario.model or {}).get("dynamics")
         self.dynamics = self._import_dynamics() if self.dynamics_name else None
@@ -70,8 +69,9 @@ class CustomPlatform(Platform):
     def _where(self, key: str) -> str:
         return f"{self.scenario.path or '<map>'}: [model] {key}"
 
-    @staticmethod
-    def _defaults(sc) -> PlannerSettings:
+    def default_settings(self) -> PlannerSettings:
+        """The planner defaults derived from the map (module docstring)."""
+        sc = self.scenario
         d = list(sc.plane)
         side = float(np.min(sc.state_box.width[d]))
         eps = float(np.max((sc.eps_x + sc.eps_y)[d])) if sc.eps_x is not None and sc.eps_y is not None else 0.0
