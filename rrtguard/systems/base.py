@@ -223,9 +223,8 @@ class Platform:
         j = 0
         if self.policy.target_distance > 0 and prior is not None:
             c = self.plane_point(prior.center)
-            far = [i for i, w in enumerate(waypoints)
-                   if np.hypot(*(self.plane_point(w) - c)) >= self.policy.target_distance]
-            j = far[0] if far else len(waypoints) - 1
+            j = next((i for i, w in enumerate(waypoints)
+                      if np.hypot(*(self.plane_point(w) - c)) >= self.policy.target_distance), len(waypoints) - 1)
         idx = np.minimum(np.arange(j, j + horizon), len(waypoints) - 1)
         return np.stack([waypoints[i] for i in idx])
 
