@@ -42,6 +42,11 @@ def new_axes(platform, size: float = 7.0, title: str | None = None):
     return fig, ax
 
 
+def _quads(lo, hi) -> list:
+    """Boxes given by their plane corners lo, hi ((N, 2) each) as polygons for a PolyCollection."""
+    return [[(a[0], a[1]), (b[0], a[1]), (b[0], b[1]), (a[0], b[1])] for a, b in zip(lo, hi)]
+
+
 def _rect(lo, hi, **kw):
     from matplotlib.patches import Rectangle
 
@@ -140,7 +145,7 @@ def plot_track(platform, plan, trace, path_png) -> Path:
     if recs:
         lo = platform.plane_point(np.array([r["box_lower"] for r in recs]))
         hi = platform.plane_point(np.array([r["box_upper"] for r in recs]))
-        quads = [[(a[0], a[1]), (b[0], a[1]), (b[0], b[1]), (a[0], b[1])] for a, b in zip(lo, hi)]
+        quads = _quads(lo, hi)
         ax.add_collection(PolyCollection(quads, facecolors=(0.2, 0.7, 0.3, 0.15), edgecolors=(0.1, 0.5, 0.2, 0.8),
                                          linewidths=0.5, zorder=5, label="certified boxes"))
         _draw_predicted(ax, platform, recs)
@@ -173,7 +178,7 @@ def _draw_predicted(ax, platform, recs, n_shown: int = 12) -> None:
     for r in with_pred[::max(1, len(with_pred) // n_shown)]:
         lo = platform.plane_point(np.array(r["pred_lower"][1:]))
         hi = platform.plane_point(np.array(r["pred_upper"][1:]))
-        quads += [[(a[0], a[1]), (b[0], a[1]), (b[0], b[1]), (a[0], b[1])] for a, b in zip(lo, hi)]
+        quads += _quads(lo, hi)
     ax.add_collection(PolyCollection(quads, facecolors="none", edgecolors=(0.45, 0.2, 0.65, 0.9), linewidths=0.6,
                                      linestyles="--", zorder=5, label="predicted boxes $B_2 .. B_N$"))
 
@@ -194,8 +199,7 @@ def _zoom(ax, platform, recs, span: float = 1.6, steps: int = 6) -> None:
     iax.tick_params(labelsize=6)
     iax.set_title(f"steps {part[0]['k']}-{part[-1]['k']}", fontsize=7)
     draw_obstacles(iax, platform.scenario, label=None)
-    quads = [[(a[0], a[1]), (b[0], a[1]), (b[0], b[1]), (a[0], b[1])]
-             for a, b in ((r["box_lower"], r["box_upper"]) for r in part)]
+    quads = _quads([r["box_lower"] for r in part], [r["box_upper"] for r in part])
     iax.add_collection(PolyCollection(quads, facecolors=(0.2, 0.7, 0.3, 0.25), edgecolors=(0.1, 0.5, 0.2, 1.0),
                                       linewidths=0.6))
     polys = [np.asarray(r["polygon"]) for r in part if "polygon" in r]
@@ -230,7 +234,7 @@ def animate_track(platform, plan, trace, path_gif, max_frames: int = 200, fps: i
     draw_task(ax, sc)
     lo = platform.plane_point(np.array([r["box_lower"] for r in recs])) if recs else np.zeros((0, 2))
     hi = platform.plane_point(np.array([r["box_upper"] for r in recs])) if recs else np.zeros((0, 2))
-    quads = [[(a[0], a[1]), (b[0], a[1]), (b[0], b[1]), (a[0], b[1])] for a, b in zip(lo, hi)]
+    quads = _quads(lo, hi)
     xs = platform.plane_point(np.array([recs[0]["x"]] + [r["x_next"] for r in recs])) if recs else np.zeros((0, 2))
     boxes = PolyCollection([], facecolors=(0.2, 0.7, 0.3, 0.15), edgecolors=(0.1, 0.5, 0.2, 0.8), linewidths=0.5,
                            zorder=5, label="certified boxes")
