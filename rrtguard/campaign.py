@@ -14,7 +14,6 @@ aggregates, ``DIR/campaign.png`` plots the clearance and guard-time distribution
 from __future__ import annotations
 
 import json
-import math
 import os
 import socket
 import threading
@@ -28,7 +27,8 @@ import numpy as np
 
 __all__ = ["MODES", "RunSpec", "run_one", "RunLog", "aggregate", "run_campaign", "make_specs", "plot_campaign"]
 
-MODES = ("uniform", "corners", "adversarial")
+from .runrecord import empty_record, make_adversary, plan_fields, track_fields
+from .systems.base import MODES
 
 
 @dataclass(frozen=True)
@@ -44,6 +44,7 @@ class RunSpec:
     retries: int = 3
     horizon: int | None = None        # None: the map's [guard] horizon, else 1
     path: str = ""
+    trust_code: bool = False          # the caller's decision that the map's [model] dynamics may be imported
 
     @property
     def file(self) -> str:
@@ -55,7 +56,8 @@ class RunSpec:
 
 
 def make_specs(maps: Iterable, seeds: Iterable[int], modes: Iterable[str], max_steps: int = 3000,
-               plan_time: float | None = None, horizon: int | None = None) -> list[RunSpec]:
+               plan_time: float | None = None, horizon: int | None = None,
+               trust_code: bool = False) -> list[RunSpec]:
     """Every map x seed x mode, in that order, each key once; unknown modes are a ValueError."""
     modes = list(modes)
     for m in modes:
@@ -67,7 +69,7 @@ def make_specs(maps: Iterable, seeds: Iterable[int], modes: Iterable[str], max_s
         for s in seeds:
             for m in modes:
                 spec = RunSpec(key, int(s), m, int(max_steps), None if plan_time is None else float(plan_time),
-                               path=path, horizon=horizon)
+                               path=path, horizon=horizon, trust_code=bool(trust_code))
                 specs.setdefault(spec.key, spec)
     return list(specs.values())
 
@@ -92,32 +94,32 @@ def _cached(key, build):
     return val, False
 
 
-def _platform_for(map_path: str):
+def _platform_for(map_path: str, trust_code: bool = False):
     from .systems import load_scenario, make_platform
 
     mtime = os.stat(map_path).st_mtime_ns
-    return _cached(("platform", map_path, mtime), lambda: make_platform(load_scenario(map_path)))[0]
+    return _cached(("platform", map_path, mtime, trust_code),
+                   lambda: make_platform(load_scenario(map_path, trust_code=trust_code)))[0]
 
 
-def _finite_or_none(v):
-    v = float(v)
-    return v if math.isfinite(v) else None
+def _record(spec: RunSpec, **fields) -> dict:
+    """A run's record with its key and settings (``runrecord.empty_record``)."""
+    return empty_record(map=spec.map, seed=spec.seed, mode=spec.mode, max_steps=spec.max_steps, horizon=spec.horizon,
+                        guard_ms_samples=[], plan_cached=False, wall_s=0.0,
+                        worker=f"{socket.gethostname()}:{os.getpid()}") | fields
 
 
 def run_one(spec: RunSpec) -> dict:
     """Plan with ``spec.seed``, track with ``spec.mode``; return the run's record (never raises for a run's
-    own failure: a planner failure is status ``no_plan``, an unexpected exception status ``error``)."""
+    own failure: a planner failure is status ``no_plan``, anything else raised -- SystemExit from a user's
+    function included, only KeyboardInterrupt passes -- status ``error``)."""
     t_wall = time.perf_counter()
-    rec = {"map": spec.map, "seed": spec.seed, "mode": spec.mode, "max_steps": spec.max_steps, "horizon": spec.horizon,
-           "status": "error", "reached": False, "steps": 0, "collisions": 0, "box_escapes": 0,
-           "infeasible_steps": 0, "min_clearance": None, "guard_ms": None, "guard_ms_samples": [],
-           "message": "", "plan_s": 0.0, "plan_cached": False, "path_waypoints": 0, "wall_s": 0.0,
-           "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    rec = _record(spec)
     try:
         from .planning.rrt import PlanningError
         from .tracking import track
 
-        platform = _platform_for(spec.file)
+        platform = _platform_for(spec.file, spec.trust_code)
         mtime = os.stat(spec.file).st_mtime_ns
 
         def build():
@@ -133,31 +135,14 @@ def run_one(spec: RunSpec) -> dict:
         if result is None:
             rec["status"], rec["message"] = "no_plan", f"planning failed: {err}"
             return rec
-        rec["path_waypoints"] = len(result.reference)
-        adversary = None
-        if spec.mode == "adversarial":
-            from .adversary import Adversary
-
-            adversary = Adversary(platform)
+        rec.update(plan_fields(result, plan_s))
         guard = platform.make_guard(**({} if spec.horizon is None else {"horizon": spec.horizon}))
         tr = track(platform, result.reference, seed=spec.seed, disturbance=spec.mode, max_steps=spec.max_steps,
-                   retries=spec.retries, adversary=adversary, guard=guard)
-        st = tr.guard_ms_stats()
-        clearance = tr.min_clearance  # the car: its body's distance to the obstacles
-        rec["clearance_of"] = platform.clearance_of
-        # where the run ended and what it aimed at: enough to find a stuck run's spot again
-        last = tr.records[-1] if tr.records else None
-        rec["x_final"] = (last.x_next if last else np.asarray(platform.scenario.start, float).tolist())
-        rec["x_ref_final"] = last.x_ref if last else None
-        rec.update(status=str(tr.status), reached=bool(tr.reached_goal), steps=int(tr.steps),
-                   collisions=int(tr.collisions), box_escapes=int(tr.box_escapes),
-                   infeasible_steps=int(tr.infeasible_steps), fallback_steps=int(tr.fallback_steps),
-                   min_clearance=_finite_or_none(clearance),
-                   tracking_error=tr.tracking_error_stats(),
-                   guard_binaries_median=(float(np.median([r.n_binaries for r in tr.records])) if tr.records else None),
-                   guard_ms={k: round(float(v), 4) for k, v in st.items()} | {"n": len(tr.guard_ms)},
-                   guard_ms_samples=[round(float(g), 3) for g in tr.guard_ms], message=tr.message)
-    except Exception as exc:  # a bug, not a property of the run: recorded loudly, the campaign goes on
+                   retries=spec.retries, adversary=make_adversary(platform, spec.mode), guard=guard)
+        rec.update(track_fields(platform, tr), guard_ms_samples=[round(float(g), 3) for g in tr.guard_ms])
+    except KeyboardInterrupt:
+        raise
+    except BaseException as exc:  # a bug or a user's SystemExit, not the run's property: recorded, the campaign goes on
         tb = traceback.extract_tb(exc.__traceback__)
         where = f" at {Path(tb[-1].filename).name}:{tb[-1].lineno}" if tb else ""
         rec["status"], rec["message"] = "error", f"{type(exc).__name__}: {exc}{where}"
@@ -235,7 +220,7 @@ def _stats(records: list[dict]) -> dict:
     clear = [r["min_clearance"] for r in records if r.get("min_clearance") is not None]
     status = [r["status"] for r in records]
     te = [r["tracking_error"] for r in records if (r.get("tracking_error") or {}).get("mean") is not None]
-    bins = [r["guard_binaries_median"] for r in records if r.get("guard_binaries_median") is not None]
+    bins = [b for b in map(_binaries_median, records) if b is not None]
     reached_steps = [r["steps"] for r in records if r["status"] == "reached"]
     return {
         "runs": len(records),
@@ -261,6 +246,13 @@ def _stats(records: list[dict]) -> dict:
         "guard_ms_max": float(np.max(g)) if g.size else None,
         "wall_s": float(sum(r.get("wall_s", 0.0) for r in records)),
     }
+
+
+def _binaries_median(r: dict) -> float | None:
+    """A record's median guard binaries (records before the shared run record kept it flat)."""
+    if r.get("guard_binaries_median") is not None:
+        return r["guard_binaries_median"]
+    return (r.get("guard_binaries") or {}).get("median")
 
 
 def aggregate(records: list[dict]) -> dict:
@@ -340,6 +332,7 @@ def _pool(todo: list[RunSpec], workers: int) -> Iterator[dict]:
     import multiprocessing as mp
     from collections import OrderedDict, deque
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
     groups: OrderedDict = OrderedDict()
     for s in todo:
@@ -356,23 +349,35 @@ def _pool(todo: list[RunSpec], workers: int) -> Iterator[dict]:
 
     # spawn, not fork: the parent may hold threads (tqdm, torch) that a fork would copy mid-lock
     ctx = mp.get_context("spawn")
-    exs = [ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_worker_init)
-           for _ in range(min(workers, len(todo)))]
-    pending = {}
+
+    def new_executor():
+        return ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_worker_init)
+
+    exs = [new_executor() for _ in range(min(workers, len(todo)))]
+    pending = {}   # future -> (worker slot, its run)
     finished = False
     try:
         for i, ex in enumerate(exs):
             s = next_for(i)
             if s is not None:
-                pending[ex.submit(run_one, s)] = i
+                pending[ex.submit(run_one, s)] = (i, s)
         while pending:
             done, _ = wait(list(pending), return_when=FIRST_COMPLETED)
             for f in done:
-                i = pending.pop(f)
+                i, spec = pending.pop(f)
+                try:
+                    rec = f.result()
+                except BrokenProcessPool:
+                    # the worker process died inside the run (os._exit in a user's function, a segfault, the
+                    # OOM killer): that run's error; a fresh worker takes the slot and the campaign goes on
+                    rec = _record(spec, message="the worker process died during the run (BrokenProcessPool: "
+                                  "os._exit, a crash or the OOM killer in this run)")
+                    exs[i].shutdown(wait=False, cancel_futures=True)
+                    exs[i] = new_executor()
                 s = next_for(i)
                 if s is not None:
-                    pending[exs[i].submit(run_one, s)] = i
-                yield f.result()
+                    pending[exs[i].submit(run_one, s)] = (i, s)
+                yield rec
         finished = True
     finally:
         for ex in exs:
@@ -387,7 +392,7 @@ def _dask(todo: list[RunSpec], scheduler: str | None, client) -> Iterator[dict]:
 
     own = client is None
     if own:
-        client = Client(scheduler, timeout="30s")
+        client = Client(scheduler, timeout="10s")
     try:
         # (map, seed) affinity as in _pool: the modes of a seed prefer the worker that planned it; idle
         # workers may still take them (allow_other_workers)
@@ -400,9 +405,14 @@ def _dask(todo: list[RunSpec], scheduler: str | None, client) -> Iterator[dict]:
                     if names else {})
             futs.append(client.submit(run_one, s, pure=False, key=f"rrtguard-run-{Path(s.map).stem}-{s.seed}-"
                                       f"{s.mode}-{tag}", **hint))
+        spec_of = {f.key: s for f, s in zip(futs, todo)}
         try:
             for f in as_completed(futs):
-                yield f.result()
+                try:
+                    rec = f.result()
+                except Exception as exc:  # the run's worker died (Dask's KilledWorker) or the task was lost
+                    rec = _record(spec_of[f.key], message=f"the run's Dask task failed: {type(exc).__name__}: {exc}")
+                yield rec
         finally:
             client.cancel([f for f in futs if not f.done()])
     finally:
@@ -412,15 +422,17 @@ def _dask(todo: list[RunSpec], scheduler: str | None, client) -> Iterator[dict]:
 
 def run_campaign(maps, seeds, modes, out, *, workers: int = 1, scheduler: str | None = None, client=None,
                  max_steps: int = 3000, plan_time: float | None = None, horizon: int | None = None,
-                 progress: bool = True,
+                 progress: bool = True, trust_code: bool = False,
                  on_record: Callable[[dict], None] | None = None) -> dict:
     """Run every map x seed x mode not already in ``out/runs.jsonl``; write campaign.json and campaign.png.
 
     ``workers`` = 1 runs in this process, more uses a spawn process pool; ``scheduler`` (an address) or
-    ``client`` (a ``dask.distributed.Client``) runs on Dask instead.  Returns the aggregate (also in
-    campaign.json) with ``executed`` (runs done now) and ``skipped`` (already finished) added.
+    ``client`` (a ``dask.distributed.Client``) runs on Dask instead.  ``trust_code``: the maps' ``[model]
+    dynamics`` may be imported (passed to every worker in its ``RunSpec``; without it such a map's runs are
+    errors).  Returns the aggregate (also in campaign.json) with ``executed`` (runs done now) and ``skipped``
+    (already finished) added.
     """
-    specs = make_specs(maps, seeds, modes, max_steps, plan_time, horizon)
+    specs = make_specs(maps, seeds, modes, max_steps, plan_time, horizon, trust_code)
     out = Path(out)
     log = RunLog(out / "runs.jsonl")
     # a record made with another step limit or horizon does not count

@@ -1,13 +1,16 @@
 """The ``rrtguard`` command.
 
-    rrtguard plan-and-track MAP [--out DIR] [--seed N] [--disturbance uniform|corners] [--max-steps N] [--model FILE]
+    rrtguard plan-and-track MAP [--out DIR] [--seed N] [--disturbance uniform|corners|adversarial] [--max-steps N]
+             [--model FILE] [--horizon N] [--plan-time S] [--animate] [--trust-code]
     rrtguard train car --out FILE [--samples N] [--epochs N] [--seed N]
     rrtguard campaign MAP [MAP ...] --seeds N --disturbance uniform,corners,adversarial --out DIR
-             [--workers K] [--scheduler ADDRESS] [--max-steps N]
+             [--workers K] [--scheduler ADDRESS] [--max-steps N] [--horizon N] [--plan-time S] [--trust-code]
 
-Bad input (a malformed map, a wrong network) gives one line ``rrtguard: error: ...`` and exit code 2,
-before anything is written.  A run that does not reach the goal exits with 1; a run whose guard failed
-(status ``error``: a bug, never an honest dead end) exits with 3.
+Bad input (a malformed map, a wrong network, a flag out of range, an output path that cannot be a folder, a map
+that names code without ``--trust-code``) gives one line ``rrtguard: error: ...`` and exit code 2, before
+anything is written: every input is checked before the output folder is created.  A run that does not reach
+the goal exits with 1; a run whose guard failed (status ``error``: a bug, never an honest dead end, or a user's
+function that raised, SystemExit included) exits with 3 with its summary written.
 """
 from __future__ import annotations
 
@@ -45,12 +48,75 @@ def _np_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def _stats(values, keys) -> dict | None:
-    if not values:
-        return None
-    v = np.asarray(values, dtype=float)
-    f = {"median": np.median, "max": np.max}
-    return {k: float(f[k](v)) for k in keys}
+_SEED_MAX = 2**32 - 1   # OMPL's and numpy's seeds are unsigned 32-bit here
+_PSEUDO_FS = ("/proc", "/sys", "/dev")   # kernel file systems: never a place for results
+
+
+def _check_out(value: str, flag: str = "--out", folder: bool = True) -> Path:
+    """The output path of ``flag``, checked without writing anything: not empty, not under /proc, /sys or /dev,
+    not an existing file (``folder``) or folder (a file output), its nearest existing ancestor a writable
+    folder.  (Creating it may still fail: ``_make_out`` turns that into bad input too.)"""
+    if not value or not value.strip():
+        raise InputError(f"{flag}: empty path (give a folder, e.g. {flag} runs/latest)")
+    out = Path(value)
+    full = Path(os.path.abspath(value))
+    for fs in _PSEUDO_FS:
+        if full == Path(fs) or Path(fs) in full.parents:
+            raise InputError(f"{flag} {value}: under {fs}, a kernel file system, not a place for results")
+    if out.exists() and folder and not out.is_dir():
+        raise InputError(f"{flag} {value}: exists and is not a folder")
+    if out.exists() and not folder and out.is_dir():
+        raise InputError(f"{flag} {value}: is a folder (give a file name)")
+    anc = full if folder else full.parent
+    while not anc.exists():
+        anc = anc.parent
+    if not anc.is_dir():
+        raise InputError(f"{flag} {value}: {anc} is a file, not a folder")
+    if not os.access(anc, os.W_OK | os.X_OK):
+        raise InputError(f"{flag} {value}: folder {anc} is not writable")
+    return out
+
+
+def _make_out(out: Path, flag: str = "--out") -> None:
+    """Create the output folder: the first write; a failure is bad input (nothing else written yet)."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{flag} {out}: cannot create the folder ({exc.strerror or exc})") from None
+
+
+def _check_seed(value: int, flag: str = "--seed") -> None:
+    if not 0 <= value <= _SEED_MAX:
+        raise InputError(f"{flag} must be an integer in 0..{_SEED_MAX}, got {value}")
+
+
+def _check_scheduler(address: str, timeout_s: float = 3.0) -> None:
+    """``--scheduler``: tcp://HOST:PORT (or tls://, or HOST:PORT), reachable within ``timeout_s`` (a plain TCP
+    connect, so an unreachable scheduler is one line in seconds, not Dask's 30 s wait and a traceback)."""
+    import re
+    import socket
+
+    m = re.fullmatch(r"(?:(?:tcp|tls)://)?(\[[0-9a-fA-F:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})", address.strip())
+    if not m or not 1 <= int(m.group(2)) <= 65535:
+        raise InputError(f"--scheduler {address!r}: expected tcp://HOST:PORT (e.g. tcp://127.0.0.1:8786)")
+    host, port = m.group(1).strip("[]"), int(m.group(2))
+    try:
+        socket.create_connection((host, port), timeout=timeout_s).close()
+    except OSError as exc:
+        raise InputError(f"--scheduler {address}: cannot connect within {timeout_s:g} s "
+                         f"({exc.strerror or type(exc).__name__})") from None
+
+
+def _check_common(args) -> None:
+    """The flags both commands share, checked before any map is read."""
+    if args.plan_time is not None and not (args.plan_time > 0 and np.isfinite(args.plan_time)):
+        raise InputError(f"--plan-time must be a finite number > 0, got {args.plan_time}")
+    if args.horizon is not None:
+        from .limits import horizon_problem
+
+        msg = horizon_problem(args.horizon)
+        if msg:
+            raise InputError(f"--horizon {msg}")
 
 
 def _load_inputs(args):
@@ -59,9 +125,11 @@ def _load_inputs(args):
     from .io import load_model_with_extras
     from .systems import load_scenario, make_platform
 
-    _check_plan_time(args)
+    _check_common(args)
+    _check_seed(args.seed)
+    _check_out(args.out)
     try:
-        scenario = load_scenario(args.map)
+        scenario = load_scenario(args.map, trust_code=args.trust_code)
     except ValueError as exc:
         raise InputError(str(exc)) from None
     n_x, n_u = scenario.state_box.dim, scenario.control_box.dim
@@ -78,12 +146,16 @@ def _load_inputs(args):
         raise InputError(str(exc)) from None
 
 
-def _summary(platform, **fields) -> dict:
+def _summary(platform, args, **fields) -> dict:
+    """summary.json: the shared run record (``rrtguard.runrecord``) with this run's map, system and settings;
+    ``reached_goal`` is ``reached`` under its documented summary name."""
+    from .runrecord import empty_record
+
     sc = platform.scenario
-    base = {"system": sc.system, "map": str(sc.path), "reached_goal": False, "status": "no_plan", "message": "",
-            "steps": 0, "collisions": 0, "box_escapes": 0, "infeasible_steps": 0, "guard_ms": None, "plan_s": 0.0,
-            "tree_nodes": 0, "path_waypoints": 0}
-    return {**base, **fields}
+    rec = empty_record(system=sc.system, map=str(sc.path), seed=args.seed, disturbance=args.disturbance,
+                       horizon=platform.horizon, encoding=platform.encoding, status="no_plan", tree_nodes=0) | fields
+    rec["reached_goal"] = rec["reached"]
+    return rec
 
 
 def _track_bar(args, n_waypoints: int):
@@ -107,11 +179,12 @@ def cmd_plan_and_track(args) -> int:
     platform = _load_inputs(args)
     from .planning.rrt import PlanningError
     from .plotting import plot_plan, plot_track
+    from .runrecord import make_adversary, plan_fields, track_fields
     from .tracking import RunStatus, track
 
     sc = platform.scenario
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    _make_out(out)
     print(f"rrtguard: {sc.name}: {sc.system}, {len(sc.obstacles)} obstacles, "
           f"net {platform.model}, eps_x {np.round(platform.eps_x, 4).tolist()}")
     platform.model.save(out / "model.npz", eps_x=platform.eps_x)
@@ -120,7 +193,7 @@ def cmd_plan_and_track(args) -> int:
     try:
         result = platform.plan(seed=args.seed)
     except PlanningError as exc:
-        _json(out / "summary.json", _summary(platform, message=str(exc), plan_s=time.perf_counter() - t0))
+        _json(out / "summary.json", _summary(platform, args, message=str(exc), plan_s=time.perf_counter() - t0))
         print(f"rrtguard: planning failed: {exc}", file=sys.stderr)
         return EXIT_FAILED
     plan_s = time.perf_counter() - t0
@@ -129,24 +202,20 @@ def cmd_plan_and_track(args) -> int:
     print(f"rrtguard: planned in {plan_s:.2f} s: {result.n_nodes} tree nodes, "
           f"{len(result.reference)} waypoints, l1 length {result.path_length_l1:.2f}")
 
-    adversary = None
-    if args.disturbance == "adversarial":
-        from .adversary import Adversary
-
-        adversary = Adversary(platform)
     bar, progress = _track_bar(args, len(result.reference))
-    tr = track(platform, result.reference, seed=args.seed, disturbance=args.disturbance, max_steps=args.max_steps,
-               progress=progress, adversary=adversary)
+    try:
+        tr = track(platform, result.reference, seed=args.seed, disturbance=args.disturbance,
+                   max_steps=args.max_steps, progress=progress, adversary=make_adversary(platform, args.disturbance))
+    except KeyboardInterrupt:
+        raise
+    except BaseException as exc:  # a bug (the loop reports a user's failing function itself): status error
+        bar.close()
+        msg = f"the closed loop failed: {type(exc).__name__}: {exc}"
+        _json(out / "summary.json", _summary(platform, args, **plan_fields(result, plan_s), message=msg))
+        print(f"rrtguard: error: {msg}; wrote {out}/summary.json", file=sys.stderr)
+        return EXIT_ERROR
     bar.close()
-    summary = _summary(platform, reached_goal=tr.reached_goal, status=str(tr.status), message=tr.message,
-                       steps=tr.steps, collisions=tr.collisions, box_escapes=tr.box_escapes,
-                       infeasible_steps=tr.infeasible_steps, fallback_steps=tr.fallback_steps,
-                       guard_ms={k: v for k, v in tr.guard_ms_stats().items() if k in ("median", "p90", "max")},
-                       plan_s=plan_s, tree_nodes=result.n_nodes, path_waypoints=len(result.reference),
-                       min_clearance=tr.min_clearance, tracking_error=tr.tracking_error_stats(), seed=args.seed,
-                       disturbance=args.disturbance,
-                       encoding=platform.encoding,
-                       guard_binaries=_stats([r.n_binaries for r in tr.records], ("median", "max")))
+    summary = _summary(platform, args, **plan_fields(result, plan_s), **track_fields(platform, tr))
     if platform.body is not None:
         summary["body_outline"] = platform.body.outline().tolist()
     _json(out / "trace.json", tr.trace_json())
@@ -156,7 +225,7 @@ def cmd_plan_and_track(args) -> int:
         from .plotting import animate_track
 
         animate_track(platform, result, tr, out / "track.gif")
-    g = summary["guard_ms"]
+    g = summary["guard_ms"] or {"median": float("nan"), "p90": float("nan")}
     print(f"rrtguard: {tr.status}: {tr.message}; collisions {tr.collisions}, box escapes {tr.box_escapes}, "
           f"guard {g['median']:.2f} ms median / {g['p90']:.2f} ms p90; wrote {out}/")
     if tr.status == RunStatus.ERROR:
@@ -165,7 +234,7 @@ def cmd_plan_and_track(args) -> int:
 
 
 def _modes(text: str) -> list[str]:
-    from .campaign import MODES
+    from .systems.base import MODES
 
     modes = [m.strip() for m in text.split(",")]
     for m in modes:
@@ -177,13 +246,6 @@ def _modes(text: str) -> list[str]:
     return modes
 
 
-def _check_plan_time(args) -> None:
-    if args.plan_time is not None and not (args.plan_time > 0 and np.isfinite(args.plan_time)):
-        raise InputError(f"--plan-time must be a finite number > 0, got {args.plan_time}")
-    if getattr(args, "horizon", None) is not None and args.horizon < 1:
-        raise InputError(f"--horizon must be an integer >= 1, got {args.horizon}")
-
-
 def cmd_campaign(args) -> int:
     from .campaign import RunLog, run_campaign
     from .systems import load_scenario, make_platform
@@ -193,15 +255,14 @@ def cmd_campaign(args) -> int:
         raise InputError(f"--seeds must be >= 1, got {args.seeds}")
     if args.workers < 1:
         raise InputError(f"--workers must be >= 1, got {args.workers}")
-    _check_plan_time(args)
+    _check_common(args)
+    out = _check_out(args.out)
     for m in args.maps:  # every map is checked before anything runs or is written
         try:
-            make_platform(load_scenario(m), planner={"time_limit": args.plan_time}, horizon=args.horizon)
+            make_platform(load_scenario(m, trust_code=args.trust_code), planner={"time_limit": args.plan_time},
+                          horizon=args.horizon)
         except ValueError as exc:
             raise InputError(str(exc)) from None
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a folder")
     try:
         RunLog(out / "runs.jsonl").read()
     except ValueError as exc:
@@ -211,18 +272,20 @@ def cmd_campaign(args) -> int:
             import dask.distributed  # noqa: F401
         except ImportError:
             raise InputError("--scheduler needs dask.distributed: pip install 'rrtguard[cluster]'") from None
+        _check_scheduler(args.scheduler)
     import signal
     import threading
 
     def _term(signum, frame):  # a kill (SIGTERM) stops like Ctrl-C: workers are shut down, finished runs kept
         raise KeyboardInterrupt
 
+    _make_out(out)
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _term) if main_thread else None
     try:
         s = run_campaign(args.maps, range(args.seeds), modes, out, workers=args.workers, scheduler=args.scheduler,
                          max_steps=args.max_steps, plan_time=args.plan_time, horizon=args.horizon,
-                         progress=not args.quiet)
+                         progress=not args.quiet, trust_code=args.trust_code)
     finally:
         if main_thread:
             signal.signal(signal.SIGTERM, previous)
@@ -251,8 +314,9 @@ def cmd_train(args) -> int:
     if args.system != "car":
         raise InputError(f"train: only the car has a learned model (the robot's net is hand-built), "
                          f"got {args.system!r}")
-    out = Path(args.out)
-    if not out.parent.exists():
+    _check_seed(args.seed)
+    out = _check_out(args.out, folder=False)
+    if not out.parent.is_dir():
         raise InputError(f"--out {out}: folder {out.parent} does not exist")
     from .learning import save_car_model, train_car_model
     from .systems import CarKinematics
@@ -272,6 +336,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .systems.base import MODES
+
     p = _Parser(prog="rrtguard", description=(
         "Plan with a reachability-guided RRT through a ReLU-network model, then track the path with a MILP safety "
         "guard that certifies, every step, that the next state stays inside the state box and outside every "
@@ -296,7 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("map", help="TOML map file (see maps/robot_maze.toml)")
     pt.add_argument("--out", default="runs/latest", metavar="DIR", help="output folder (default: runs/latest)")
     pt.add_argument("--seed", type=int, default=0, help="seed of the planner and the disturbances (default 0)")
-    pt.add_argument("--disturbance", choices=["uniform", "corners", "adversarial"], default="uniform",
+    pt.add_argument("--disturbance", choices=list(MODES), default="uniform",
                     help="how noise, actuator disturbance and model error are drawn within their bounds: uniform "
                          "in the box, corners (each component at +-eps, the worst case for boxes), or "
                          "adversarial (each step the choice that pushes the true state toward the certified "
@@ -310,7 +376,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="planner time limit in seconds (default: the map's [planner] time_limit, else the system's)")
     pt.add_argument("--horizon", type=int, metavar="N",
                     help="the guard's horizon: N predicted boxes, each inside X and off every obstacle, one control "
-                         "applied per step (default: the map's [guard] horizon, else 1 = the paper's eq. (mip))")
+                         "applied per step, 1 <= N <= 50 (the MILP grows with N: N = 10 already takes seconds per "
+                         "step; default: the map's [guard] horizon, else 1 = the paper's eq. (mip))")
+    pt.add_argument("--trust-code", action="store_true",
+                    help="allow the map's [model] dynamics = \"module:function\" to be imported and run (from the "
+                         "map's folder by file path, else an installed module; never the current folder); without "
+                         "it such a map is rejected and nothing is imported")
     pt.add_argument("--animate", action="store_true",
                     help="also write track.gif: the certified boxes appearing step by step, the true states and "
                          "the body (at most 200 frames)")
@@ -336,8 +407,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "error, named on stderr); 2 on bad input.")
     ca.add_argument("maps", nargs="+", metavar="MAP", help="TOML map files")
     ca.add_argument("--seeds", type=int, default=3, metavar="N", help="seeds 0..N-1 per map and mode (default 3)")
-    ca.add_argument("--disturbance", default="uniform,corners,adversarial", metavar="MODES",
-                    help="comma-separated modes from uniform, corners, adversarial (default: all three)")
+    ca.add_argument("--disturbance", default=",".join(MODES), metavar="MODES",
+                    help=f"comma-separated modes from {', '.join(MODES)} (default: all three)")
     ca.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="K",
                     help="local worker processes (default: one per CPU core; 1 runs in this process)")
     ca.add_argument("--scheduler", metavar="ADDRESS", help="run on the Dask cluster whose scheduler is at "
@@ -347,7 +418,11 @@ def build_parser() -> argparse.ArgumentParser:
     ca.add_argument("--plan-time", type=float, metavar="S",
                     help="planner time limit per run (default: the map's [planner] time_limit, else the system's)")
     ca.add_argument("--horizon", type=int, metavar="N",
-                    help="the guard's horizon for every run (default: each map's [guard] horizon, else 1)")
+                    help="the guard's horizon for every run, 1 <= N <= 50 (default: each map's [guard] horizon, "
+                         "else 1)")
+    ca.add_argument("--trust-code", action="store_true",
+                    help="allow the maps' [model] dynamics to be imported, here and in every worker (see "
+                         "plan-and-track --trust-code)")
     ca.set_defaults(func=cmd_campaign)
     return p
 

@@ -11,6 +11,8 @@ names the file, the table and the field.  Plain numpy and tomllib; no solver is 
 from __future__ import annotations
 
 import math
+import os
+import stat
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .boxes import Box
+from .limits import horizon_problem
 from .planning.settings import MAP_KEYS as PLANNER_KEYS
 from .planning.settings import check_value
 
@@ -42,7 +45,7 @@ class Scenario:
     obstacles: list[Box] = field(default_factory=list)   # planar (x, y) boxes, clipped to X
     beacons: np.ndarray | None = None                    # (K, 2) beacon positions for the car, or None
     planner: dict = field(default_factory=dict)          # optional [planner] options (see PLANNER_KEYS)
-    guard: dict = field(default_factory=dict)            # optional [guard] options (see GUARD_KEYS)
+    guard: dict = field(default_factory=dict)            # optional [guard] options (horizon; see _options)
     plane: tuple[int, int] = (0, 1)                      # the state dims of the plane (obstacles, goal, plots)
     #: per obstacle, its full-state box when the map gave one (n_x numbers), else None (a plane box)
     full_obstacles: tuple = ()
@@ -199,34 +202,50 @@ def _get(ctx: _Ctx, table: dict, tname: str, key: str, n: int, required: bool = 
     return _vector(ctx, f"[{tname}] {key}", table[key], n)
 
 
-def load_scenario(path, systems: dict[str, SystemSpec]) -> Scenario:
+def load_scenario(path, systems: dict[str, SystemSpec], *, trust_code: bool = False) -> Scenario:
     """Read and validate a TOML map file (schema in ``maps/robot_maze.toml``); raise ``ScenarioError`` on bad input.
 
     ``systems``: the system names a map may name, with what each needs (``rrtguard.systems.load_scenario``
-    passes the registry's).
+    passes the registry's).  ``trust_code``: a map naming code (``[model] dynamics``) is accepted only when
+    True (the caller's decision, never the map's: ``--trust-code`` on the command line); the code itself is
+    imported later, by the platform.  The map must be a regular file (a FIFO or a device would block or
+    never end), checked before anything is read.
 
     Obstacles reaching past X are clipped to it (walls at the border are normal); an obstacle entirely
     outside X, a start or goal outside X or inside a (closed) obstacle, and every malformed field are errors.
     """
     path = Path(path)
     ctx = _Ctx(path)
-    try:
-        raw = path.read_bytes()
+    try:  # O_NONBLOCK: opening a FIFO returns at once, and fstat of the open file has no race with a swap
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except FileNotFoundError:
         raise ctx.err("", "no such map file") from None
+    except IsADirectoryError:
+        raise ctx.err("", "is a folder, not a map file") from None
     except OSError as exc:
         raise ctx.err("", f"cannot read the map file ({exc.strerror or exc})") from None
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        raise ctx.err("", "is a folder, not a map file" if stat.S_ISDIR(mode) else
+                      "not a regular file (a map must be a TOML file, not a pipe or a device)")
+    with os.fdopen(fd, "rb") as fh:
+        try:
+            raw = fh.read()
+        except OSError as exc:
+            raise ctx.err("", f"cannot read the map file ({exc.strerror or exc})") from None
     try:
         doc = tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError as exc:
         raise ctx.err("", f"not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ctx.err("", f"not valid TOML ({exc})") from None
-    return scenario_from_dict(doc, systems, path)
+    return scenario_from_dict(doc, systems, path, trust_code=trust_code)
 
 
-def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None) -> Scenario:
-    """Validate an already-parsed map (the dict ``tomllib`` gives); ``path`` only names the source in errors."""
+def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None, *, trust_code: bool = False) -> Scenario:
+    """Validate an already-parsed map (the dict ``tomllib`` gives); ``path`` only names the source in errors;
+    ``trust_code`` as in ``load_scenario``."""
     ctx = _Ctx(Path(path) if path is not None else Path("<map>"))
     system, spec = _system(ctx, doc, systems)
 
@@ -239,7 +258,7 @@ def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None) -> 
               _get(ctx, b, "bounds", "control_upper", n_u))
     plane_dims, model = (0, 1), None
     if spec.model:
-        plane_dims, model = _model_table(ctx, _table(ctx, doc, "model", True), n_x)
+        plane_dims, model = _model_table(ctx, _table(ctx, doc, "model", True), n_x, trust_code)
     elif "model" in doc:
         raise ctx.err("[model]", f"the {system} system takes no [model] table (its model is its own; use --model "
                       f"FILE to replace it)")
@@ -330,7 +349,7 @@ def _task(ctx: _Ctx, doc: dict, xs: Box, plane_dims, obstacles, full_obstacles):
 
 
 def _options(ctx: _Ctx, doc: dict) -> tuple[dict, dict]:
-    """The optional [planner] settings (kinds from ``PlannerSettings``) and [guard] horizon (an integer >= 1)."""
+    """The optional [planner] settings (kinds from ``PlannerSettings``) and [guard] horizon (``rrtguard.limits``)."""
     planner = {}
     t = _table(ctx, doc, "planner", False)
     for k, v in (t or {}).items():
@@ -338,10 +357,10 @@ def _options(ctx: _Ctx, doc: dict) -> tuple[dict, dict]:
     guard = {}
     t = _table(ctx, doc, "guard", False)
     if t and "horizon" in t:
-        h = t["horizon"]
-        if isinstance(h, bool) or not isinstance(h, int) or h < 1:
-            raise ctx.err("[guard] horizon", f"must be an integer >= 1, got {_fmt(h)}")
-        guard["horizon"] = int(h)
+        msg = horizon_problem(t["horizon"])
+        if msg:
+            raise ctx.err("[guard] horizon", msg)
+        guard["horizon"] = int(t["horizon"])
     return planner, guard
 
 
@@ -361,9 +380,10 @@ def _dims(ctx: _Ctx, b: dict, spec: SystemSpec) -> tuple[int, int]:
     return out[0], out[1]
 
 
-def _model_table(ctx: _Ctx, t: dict, n_x: int) -> tuple[tuple[int, int], dict]:
+def _model_table(ctx: _Ctx, t: dict, n_x: int, trust_code: bool = False) -> tuple[tuple[int, int], dict]:
     """The [model] table: ``file`` (a model file, relative to the map's folder), ``plane`` (two distinct state
-    indices, default [0, 1]) and an optional ``dynamics = "module:function"`` (the true system)."""
+    indices, default [0, 1]) and an optional ``dynamics = "module:function"`` (the true system: code, so only
+    with ``trust_code``; the table then records ``trusted``)."""
     if "file" not in t:
         raise ctx.err("[model] file", "missing key (a .npz, .pt or .onnx model file, relative to the map file)")
     f = t["file"]
@@ -384,4 +404,7 @@ def _model_table(ctx: _Ctx, t: dict, n_x: int) -> tuple[tuple[int, int], dict]:
         mod, _, fn = dyn.partition(":") if isinstance(dyn, str) else ("", "", "")
         if not (mod and fn and all(p.isidentifier() for p in mod.split(".")) and fn.isidentifier()):
             raise ctx.err("[model] dynamics", f"expected \"module:function\", got {_fmt(dyn)}")
-    return (plane[0], plane[1]), {"file": base / f, "dynamics": dyn}
+        if not trust_code:
+            raise ctx.err("[model] dynamics", f"{dyn!r} is code the map would run; it is imported only from a map "
+                          f"you trust: pass --trust-code (Python: trust_code=True)")
+    return (plane[0], plane[1]), {"file": base / f, "dynamics": dyn, "trusted": dyn is not None}

@@ -27,9 +27,9 @@ def _map(tmp_path: Path, model: str = 'file = "double_integrator.npz"', extra: s
     return p
 
 
-def _bad(tmp_path, capsys, map_path, *needles):
+def _bad(tmp_path, capsys, map_path, *needles, trust=False):
     out = tmp_path / "out"
-    code = main(["--quiet", "plan-and-track", str(map_path), "--out", str(out)])
+    code = main(["--quiet", "plan-and-track", str(map_path), "--out", str(out)] + ["--trust-code"] * trust)
     err = capsys.readouterr().err.strip()
     assert code == 2, err
     assert len(err.splitlines()) == 1 and err.startswith("rrtguard: error: "), err
@@ -95,10 +95,10 @@ def test_bad_plane(tmp_path, capsys, plane, needle):
 
 def test_dynamics_cannot_be_imported(tmp_path, capsys):
     _bad(tmp_path, capsys, _map(tmp_path, 'file = "double_integrator.npz"\ndynamics = "no_such_mod_xyz:step"'),
-         "[model] dynamics", "no_such_mod_xyz")
+         "[model] dynamics", "no_such_mod_xyz", trust=True)
     (tmp_path / "dyn_ok.py").write_text("def other(x, u):\n    return x\n")
     _bad(tmp_path, capsys, _map(tmp_path, 'file = "double_integrator.npz"\ndynamics = "dyn_ok:step"'),
-         "[model] dynamics", "no function 'step'")
+         "[model] dynamics", "no function 'step'", trust=True)
     _bad(tmp_path, capsys, _map(tmp_path, 'file = "double_integrator.npz"\ndynamics = "not a spec"'),
          "[model] dynamics", "module:function")
 
@@ -109,7 +109,7 @@ def test_dynamics_checked_at_build(tmp_path, capsys, body, needle):
     mod = f"dyn_{abs(hash(body)) % 10**8}"
     (tmp_path / f"{mod}.py").write_text(f"def step(x, u):\n    {body}\n")
     _bad(tmp_path, capsys, _map(tmp_path, f'file = "double_integrator.npz"\ndynamics = "{mod}:step"'),
-         "[model] dynamics", "start state", needle)
+         "[model] dynamics", "start state", needle, trust=True)
 
 
 def test_dynamics_failing_at_run_time_is_an_error(tmp_path):
@@ -122,7 +122,8 @@ def test_dynamics_failing_at_run_time_is_an_error(tmp_path):
                 raise ValueError("left the calibrated range")
             return A @ x + B @ u
     """))
-    p = make_platform(load_scenario(_map(tmp_path, 'file = "double_integrator.npz"\ndynamics = "dyn_late:step"')))
+    p = make_platform(load_scenario(_map(tmp_path, 'file = "double_integrator.npz"\ndynamics = "dyn_late:step"'),
+                                    trust_code=True))
     assert not p.additive_model_error   # the user's f is the truth: no extra error
     with pytest.raises(DynamicsError, match="calibrated"):
         p.step([1.5, 1.0, 0.0, 0.0], [0.0, 0.0])

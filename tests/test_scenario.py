@@ -131,9 +131,10 @@ BAD = [
     (BASE + "[planner]\nbody = 1\n", ["[planner]", "body", "true or false"]),
     (BASE + "[planner]\ngoal_bias = 1.5\n", ["[planner]", "goal_bias", "[0, 1]"]),
     (BASE + "[planner]\nspeed = 1.5\n", ["[planner]", "speed", "unknown key"]),
-    (BASE + "[guard]\nhorizon = 0\n", ["[guard]", "horizon", "integer >= 1"]),
-    (BASE + "[guard]\nhorizon = 2.5\n", ["[guard]", "horizon", "integer >= 1"]),
-    (BASE + "[guard]\nhorizon = true\n", ["[guard]", "horizon", "integer >= 1"]),
+    (BASE + "[guard]\nhorizon = 0\n", ["[guard]", "horizon", "integer in 1..50"]),
+    (BASE + "[guard]\nhorizon = 2.5\n", ["[guard]", "horizon", "integer in 1..50"]),
+    (BASE + "[guard]\nhorizon = true\n", ["[guard]", "horizon", "integer in 1..50"]),
+    (BASE + "[guard]\nhorizon = 51\n", ["[guard]", "horizon", "integer in 1..50", "51"]),
     (BASE + "[guard]\nsteps = 3\n", ["[guard]", "steps", "unknown key"]),
     ("system = \"robot\"\n[bounds\n", ["not valid TOML"]),
     (CAR.replace("eps_u = [0.01, 0.0087]", "eps_u = [0.01, 0.0087]\neps_x = [0.1, 0.1]"),
@@ -162,7 +163,7 @@ def test_missing_file_and_not_utf8(tmp_path):
     p.write_bytes(b"\xff\xfe\x00garbage")
     with pytest.raises(ScenarioError, match="bin.toml"):
         load_scenario(p)
-    with pytest.raises(ScenarioError, match="cannot read"):
+    with pytest.raises(ScenarioError, match="is a folder"):
         load_scenario(tmp_path)   # a directory
 
 

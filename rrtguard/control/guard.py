@@ -25,6 +25,7 @@ import time
 import numpy as np
 
 from ..boxes import Box, as_vector
+from ..limits import check_horizon
 from ..model import ReluMLP
 from .certificate import certify_chain, certify_horizon, stack_obstacles
 from .formulation import ENCODINGS, MilpSpec, StageData, StepData, assemble
@@ -55,8 +56,7 @@ def _check_options(model, state_box, control_box, encoding, backend, time_limit,
         raise ValueError(f"SafetyGuard: time_limit must be a positive number of seconds, got {time_limit!r}")
     if not (isinstance(u_splits, int) and u_splits >= 1):
         raise ValueError(f"SafetyGuard: u_splits must be a positive integer, got {u_splits!r}")
-    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
-        raise ValueError(f"SafetyGuard: horizon must be an integer >= 1, got {horizon!r}")
+    check_horizon(horizon, "SafetyGuard: horizon")
 
 
 class SafetyGuard:

@@ -7,14 +7,14 @@ from __future__ import annotations
 
 from ..scenario import Scenario, SystemSpec
 from ..scenario import load_scenario as _load
-from .base import DISTURBANCE_MODES, DynamicsError, Platform, WaypointPolicy, draw_disturbance
+from .base import DISTURBANCE_MODES, MODES, DynamicsError, Platform, WaypointPolicy, draw_disturbance
 from .car import CarKinematics, CarPlatform
 from .custom import CustomPlatform
 from .robot import RobotPlatform
 
 __all__ = ["SYSTEMS", "Platform", "WaypointPolicy", "RobotPlatform", "CarPlatform", "CarKinematics",
            "CustomPlatform", "DynamicsError",
-           "load_scenario", "make_platform", "specs", "draw_disturbance", "DISTURBANCE_MODES"]
+           "load_scenario", "make_platform", "specs", "draw_disturbance", "DISTURBANCE_MODES", "MODES"]
 
 #: system name -> its platform class (the registry)
 SYSTEMS: dict[str, type[Platform]] = {"robot": RobotPlatform, "car": CarPlatform, "custom": CustomPlatform}
@@ -25,9 +25,12 @@ def specs() -> dict[str, SystemSpec]:
     return {name: cls.spec for name, cls in SYSTEMS.items()}
 
 
-def load_scenario(path) -> Scenario:
-    """Read and validate a TOML map file of any registered system (``rrtguard.scenario.load_scenario``)."""
-    return _load(path, specs())
+def load_scenario(path, *, trust_code: bool = False) -> Scenario:
+    """Read and validate a TOML map file of any registered system (``rrtguard.scenario.load_scenario``).
+
+    ``trust_code=True`` accepts a map that names code (``[model] dynamics``), which ``make_platform`` then
+    imports; without it such a map is a ``ValueError`` and nothing is imported."""
+    return _load(path, specs(), trust_code=trust_code)
 
 
 def make_platform(scenario: Scenario, model=None, eps_x=None, **kw) -> Platform:

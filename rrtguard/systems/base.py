@@ -23,13 +23,17 @@ from typing import ClassVar
 import numpy as np
 
 from ..boxes import Box
+from ..limits import check_horizon
 from ..model import ReluMLP
 from ..planning.settings import PlannerSettings
 from ..scenario import Scenario, SystemSpec
 
-__all__ = ["Platform", "WaypointPolicy", "DynamicsError", "draw_disturbance", "DISTURBANCE_MODES"]
+__all__ = ["Platform", "WaypointPolicy", "DynamicsError", "draw_disturbance", "DISTURBANCE_MODES", "MODES"]
 
+#: the random draws of ``draw_disturbance``; ``MODES``: every mode a run may use (declared here once; the
+#: adversarial one is ``rrtguard.adversary``)
 DISTURBANCE_MODES = ("uniform", "corners")
+MODES = (*DISTURBANCE_MODES, "adversarial")
 
 
 class DynamicsError(RuntimeError):
@@ -87,9 +91,7 @@ class Platform:
                  planner: dict | None = None, encoding: str = "fast", horizon: int | None = None):
         self.scenario = scenario
         #: the guard's horizon N: the argument, else the map's [guard] horizon, else 1 (eq. (mip) exactly)
-        self.horizon = int(horizon if horizon is not None else scenario.guard.get("horizon", 1))
-        if self.horizon < 1:
-            raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+        self.horizon = check_horizon(horizon if horizon is not None else scenario.guard.get("horizon", 1))
         self.plane_dims = tuple(scenario.plane)
         self.planner_settings = self.default_settings().resolve(scenario.planner, **(planner or {}))
         self.model, self.eps_x = self._model_and_eps(model, eps_x)

@@ -13,10 +13,11 @@ The net f~ is the model of eq. (nn_structure) and eps_x its error bound (eq. bou
   disturbance mode (``additive_model_error`` True) -- exactly the setting the guard certifies;
 * with ``dynamics``: the user's f itself (``additive_model_error`` False, no extra error is added: the
   user's f is the truth, and eps_x is the user's claim that |f - f~| <= eps_x on X x U; the closed loop
-  counts box escapes, so a wrong claim shows up there).  The function is imported with importlib with the
-  map's folder first on ``sys.path``, checked once at build time on the start state and U's centre
-  (it must return n_x finite numbers), and a failure during a run ends the run with status ``error``
-  (``DynamicsError``).
+  counts box escapes, so a wrong claim shows up there).  It is code, so the map must be loaded with
+  ``trust_code=True`` (``--trust-code``); the module is read from the map's folder by file path, else
+  installed by name, never from the current folder (``load_dynamics_module``); the function is checked once
+  at build time on the start state and U's centre (it must return n_x finite numbers), and a failure during
+  a run (any exception, SystemExit included) ends the run with status ``error`` (``DynamicsError``).
 
 An eps_x stored in the model file is not used (the map's ``[uncertainty] eps_x`` is required); ``--model
 FILE`` replaces the map's model as for every system, and its stored eps_x then wins.
@@ -29,7 +30,10 @@ looking 10 waypoints ahead: a system with inertia passes waypoints between steps
 """
 from __future__ import annotations
 
+import hashlib
 import importlib
+import importlib.util
+import os
 import sys
 from pathlib import Path
 
@@ -39,7 +43,38 @@ from ..planning.settings import PlannerSettings
 from ..scenario import SystemSpec
 from .base import DynamicsError, Platform, WaypointPolicy
 
-__all__ = ["CustomPlatform"]
+__all__ = ["CustomPlatform", "load_dynamics_module"]
+
+
+def load_dynamics_module(name: str, folder: Path | None):
+    """The module ``name`` (dotted) of a map's ``dynamics``: from the map's folder by file path when
+    ``folder/a/b.py`` (or ``folder/a/b/__init__.py``) exists, else an installed module by its name, searched
+    with the current folder (``''`` and cwd, which ``python -m`` puts first on sys.path) taken off sys.path:
+    a map never picks up a stray ``.py`` from where the command happens to run.  Whatever the module raises
+    while loading (SystemExit too; not KeyboardInterrupt) is an ImportError naming it."""
+    rel = Path(*name.split("."))
+    cand = [] if folder is None else [folder / rel.with_suffix(".py"), folder / rel / "__init__.py"]
+    hit = next((c for c in cand if c.is_file()), None)
+    try:
+        if hit is not None:
+            # a private name per file, so two maps' "dyn" modules (or an installed "dyn") never collide
+            key = hashlib.sha1(str(hit.resolve()).encode()).hexdigest()[:12]
+            spec = importlib.util.spec_from_file_location(f"_rrtguard_map_{key}_{rel.name}", hit)
+            module = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(module)
+            return module
+        cwd = {"", os.getcwd()}
+        saved = sys.path[:]
+        sys.path[:] = [p for p in sys.path if p not in cwd and os.path.abspath(p or ".") != os.getcwd()]
+        try:
+            return importlib.import_module(name)
+        finally:
+            sys.path[:] = saved
+    except KeyboardInterrupt:
+        raise
+    except BaseException as exc:  # ImportError, or anything the module raises (SystemExit too) while loading
+        where = f" (looked for {cand[0]} in the map's folder, then installed modules)" if cand else ""
+        raise ImportError(f"cannot import module {name!r}{where}: {type(exc).__name__}: {exc}") from None
 
 
 class CustomPlatform(Platform):
@@ -128,20 +163,18 @@ class CustomPlatform(Platform):
 
     # -- the true system ---------------------------------------------------------------------------
     def _import_dynamics(self):
-        """Import ``module:function`` with the map's folder first on sys.path; check it once on the start state
-        and U's centre."""
+        """Import ``module:function`` (``load_dynamics``) from a trusted map; check it once on the start state and
+        U's centre."""
         sc = self.scenario
+        if not sc.model.get("trusted"):
+            raise ValueError(f"{self._where('dynamics')}: {self.dynamics_name!r} is code the map would run; load the "
+                             f"map with trust_code=True (command line: --trust-code)")
         mod, _, fn = self.dynamics_name.partition(":")
-        folder = str(Path(sc.path).resolve().parent) if sc.path else str(Path.cwd())
-        sys.path.insert(0, folder)
+        folder = Path(sc.path).resolve().parent if sc.path else None
         try:
-            module = importlib.import_module(mod)
-        except Exception as exc:  # ImportError, or anything the module raises while loading
-            raise ValueError(f"{self._where('dynamics')}: cannot import module {mod!r} (searched {folder} first): "
-                             f"{type(exc).__name__}: {exc}") from None
-        finally:
-            if sys.path and sys.path[0] == folder:
-                sys.path.pop(0)
+            module = load_dynamics_module(mod, folder)
+        except ImportError as exc:
+            raise ValueError(f"{self._where('dynamics')}: {exc}") from None
         f = getattr(module, fn, None)
         if not callable(f):
             raise ValueError(f"{self._where('dynamics')}: module {mod!r} has no function {fn!r}")
@@ -161,7 +194,9 @@ class CustomPlatform(Platform):
         try:
             out = self._f(np.array(x, dtype=np.float64), np.array(u, dtype=np.float64))
             xn = np.asarray(out, dtype=np.float64)
-        except Exception as exc:
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:  # SystemExit too: a user's sys.exit ends the run as error, not the program
             raise DynamicsError(f"{self.dynamics_name}(x, u) raised {type(exc).__name__}: {exc} "
                                 f"(x = {np.round(x, 6).tolist()}, u = {np.round(u, 6).tolist()})") from None
         if xn.shape != (n_x,):
