@@ -69,10 +69,6 @@ class CarBody:
         self.rear_overhang = float(rear_overhang)
         self.front_overhang = float(front_overhang)
 
-    @property
-    def length(self) -> float:
-        return self.rear_overhang + self.wheelbase + self.front_overhang
-
     def outline(self) -> np.ndarray:
         """(4, 2) corners, counter-clockwise, in the car frame."""
         x0, x1 = -self.rear_overhang, self.wheelbase + self.front_overhang

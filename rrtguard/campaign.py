@@ -289,7 +289,8 @@ def plot_campaign(records: list[dict], path) -> None:
     a1.axvline(0.0, color="k", lw=1)
     a1.set_xlabel("min clearance to an obstacle per run (robot: its point, car: its body)")
     a1.set_ylabel("runs")
-    a1.legend(fontsize=8)
+    if a1.get_legend_handles_labels()[0]:   # no run with a finite clearance (no obstacles, all errors): no legend
+        a1.legend(fontsize=8)
     maps = sorted({r["map"] for r in records})
     for mp in maps:
         g = np.concatenate([np.asarray(r.get("guard_ms_samples") or [], float) for r in records if r["map"] == mp])
@@ -303,7 +304,8 @@ def plot_campaign(records: list[dict], path) -> None:
     a2.xaxis.set_minor_formatter(NullFormatter())
     a2.set_xlabel("guard solve time per call [ms]")
     a2.set_ylabel("calls")
-    a2.legend(fontsize=8)
+    if a2.get_legend_handles_labels()[0]:
+        a2.legend(fontsize=8)
     fig.suptitle(f"campaign: {len(records)} runs, {sum(r['steps'] for r in records)} steps, "
                  f"{sum(r['collisions'] for r in records)} collisions, "
                  f"{sum(r['box_escapes'] for r in records)} box escapes")

@@ -2,7 +2,7 @@
 
 The net is in the pass-through form of ``car_model``, so e = f - f~ depends only on z = (theta, v, delta):
 bounding it over X x U is a 3-D problem (``bound_eps_x``).  The car's true kinematics come in as the
-argument ``kinematics`` (``.step(x, u)``, ``.wheelbase``, ``.dt``; e.g. ``rrtguard.systems.CarSystem()``).
+argument ``kinematics`` (``.step(x, u)``, ``.wheelbase``, ``.dt``; e.g. ``rrtguard.systems.CarKinematics()``).
 """
 from __future__ import annotations
 

@@ -15,7 +15,7 @@ fits g(theta, v, delta) = x+ - x (``true_increment``), and the error f - f~ is i
 Input/output normalisation is folded into the weights (``_fold``).
 
 The car's true kinematics come in as an argument (``kinematics``: any object with ``.step(x, u)``,
-``.wheelbase`` and ``.dt``, e.g. ``rrtguard.systems.CarSystem()``), so this package imports no system.
+``.wheelbase`` and ``.dt``, e.g. ``rrtguard.systems.CarKinematics()``), so this package imports no system.
 """
 from __future__ import annotations
 
@@ -55,7 +55,7 @@ def check_kinematics(kinematics) -> None:
     """ValueError unless ``kinematics`` looks like the car: ``.step(x, u)`` and positive ``.wheelbase``, ``.dt``."""
     if not callable(getattr(kinematics, "step", None)):
         raise ValueError(f"kinematics: need an object with .step(x, u), .wheelbase and .dt "
-                         f"(e.g. rrtguard.systems.CarSystem()), got {kinematics!r}")
+                         f"(e.g. rrtguard.systems.CarKinematics()), got {kinematics!r}")
     for name in ("wheelbase", "dt"):
         value = getattr(kinematics, name, None)
         if not isinstance(value, (int, float)) or not value > 0:

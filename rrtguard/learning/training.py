@@ -3,7 +3,7 @@
 The net's layout is ``car_model``'s; the trained weights are folded into it (``_fold``) and the result
 carries the rigorous ``bound.bound_eps_x``.  torch and tqdm are imported inside ``train_car_model`` only.
 The car's true kinematics come in as the argument ``kinematics`` (``.step(x, u)``, ``.wheelbase``, ``.dt``;
-e.g. ``rrtguard.systems.CarSystem()``).
+e.g. ``rrtguard.systems.CarKinematics()``).
 """
 from __future__ import annotations
 

@@ -31,8 +31,6 @@ from .settings import PlannerSettings
 
 __all__ = ["PlanResult", "PlanningError", "SafeSet", "ReachTree", "plan", "control_grid", "boxes_filter"]
 
-POS = [0, 1]  # the default plane: the position dimensions every distance is measured on (Scenario.plane)
-
 
 class PlanningError(RuntimeError):
     """No path to the goal within the time / node budget (or an unusable planning problem).

@@ -75,8 +75,6 @@ class Platform:
 
     name: ClassVar[str]
     spec: ClassVar[SystemSpec]
-    state_names: ClassVar[tuple[str, ...]]
-    control_names: ClassVar[tuple[str, ...]]
     plane_labels: ClassVar[tuple[str, str]] = ("x", "y")
     #: the model error enters the true system as additive process noise w_x (else the true system differs
     #: from the net by itself, within eps_x)
@@ -94,6 +92,11 @@ class Platform:
         self.horizon = check_horizon(horizon if horizon is not None else scenario.guard.get("horizon", 1))
         self.plane_dims = tuple(scenario.plane)
         self.planner_settings = self.default_settings().resolve(scenario.planner, **(planner or {}))
+        if self.planner_settings.body and type(self).planner_filter is Platform.planner_filter:
+            # a point system has no body to keep clear: never ignore the key silently
+            raise ValueError(f"{scenario.path or '<map>'}: [planner] body: the {self.name} system has no body "
+                             f"(it is a point in the plane; only the car's planner keeps a body clear), so body = "
+                             f"true would mean nothing: remove the key")
         self.model, self.eps_x = self._model_and_eps(model, eps_x)
         self.encoding = encoding
         self.sensor = self.make_sensor()

@@ -43,8 +43,6 @@ class CarKinematics:
 class CarPlatform(Platform):
     name = "car"
     spec = SystemSpec(n_x=3, n_u=2, needs_eps_x=False, needs_eps_y=False)
-    state_names = ("px", "py", "theta")
-    control_names = ("v", "steer")
     plane_labels = ("$p_x$ [m]", "$p_y$ [m]")
     additive_model_error = False
     clearance_of = "body"
@@ -52,8 +50,9 @@ class CarPlatform(Platform):
     planner_defaults = PlannerSettings(goal_tolerance=1.5, steer="grid", time_limit=120.0,
                                        max_nodes=100_000, goal_bias=0.05, extend=10, heading_weight=5.0,
                                        body=True, body_bins=36)
-    #: weight of the heading (m per rad) in the guard's l1 objective
-    heading_weight = 0.5
+    #: weight of the heading (m per rad) in the guard's l1 objective; not the planner's metric weight, which is
+    #: the ``heading_weight`` planner setting (5.0 above, a map's [planner] key)
+    objective_heading_weight = 0.5
     #: the pure-pursuit look-ahead (m): the guard aims at the first waypoint this far from the last box
     lookahead_m = 3.0
 
@@ -110,7 +109,7 @@ class CarPlatform(Platform):
         return guard_obstacles(walls, sc.state_box, self.body, n_bins=int(self.planner_settings.body_bins))
 
     def objective_weights(self) -> np.ndarray:
-        return np.array([1.0, 1.0, self.heading_weight])
+        return np.array([1.0, 1.0, self.objective_heading_weight])
 
     def planner_filter(self):
         """Tree nodes whose whole body keeps ``clearance`` from the obstacles: outside the guard's body-grown boxes

@@ -80,16 +80,11 @@ def load_dynamics_module(name: str, folder: Path | None):
 class CustomPlatform(Platform):
     name = "custom"
     spec = SystemSpec(n_x=None, n_u=None, model=True)
-    state_names = ()
-    control_names = ()
     additive_model_error = True
     #: the guard's objective weight of each non-plane state (``objective_weights``)
     other_weight = 0.02
 
     def __init__(self, scenario, model=None, eps_x=None, **kw):
-        n_x, n_u = scenario.state_box.dim, scenario.control_box.dim
-        self.state_names = tuple(f"x{i}" for i in range(n_x))
-        self.control_names = tuple(f"u{i}" for i in range(n_u))
         self.plane_labels = tuple(f"$x_{i}$" for i in scenario.plane)
         super().__init__(scenario, model, eps_x, **kw)
         self.dynamics_name = (scenario.model or {}).get("dynamics")

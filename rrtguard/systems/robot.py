@@ -18,8 +18,6 @@ __all__ = ["RobotPlatform"]
 class RobotPlatform(Platform):
     name = "robot"
     spec = SystemSpec(n_x=2, n_u=2)
-    state_names = ("x", "y")
-    control_names = ("dx", "dy")
     plane_labels = ("x", "y")
     additive_model_error = True
     planner_defaults = PlannerSettings(clearance=0.2, goal_tolerance=1e-6, steer="clip", time_limit=60.0,
