@@ -1,12 +1,12 @@
 """Bounds on user-given sizes, each checked in one place (the CLI flag, the map key and the Python API call it).
 
-The guard's horizon N: the MILP of eq. (mip) over N steps has N copies of every block, so its binaries grow
-linearly in N and a MILP's worst-case time exponentially in its binaries.  Measured here
-(``benchmarks``/README "Figures"; robot maze, 17 obstacles, first solve): N = 10 has 73 binaries and takes
-1.4 s, N = 25 has 505 binaries; the shipped car net at N = 10 takes 1.7 s median / 5.5 s p90 per step.  A
-step of a real system has dt = 0.1-1 s, so no N beyond a few tens can ever run in time; ``MAX_HORIZON`` = 50
-rejects the values that only hang (``--horizon 1000`` did not finish one step in 2 minutes) while leaving
-every horizon anyone has run, and 2x the largest anyone measured, legal.  Plain Python.
+The guard's horizon N: the MILP of eq. (mip) over N steps has N copies of every block, so its binaries grow at
+least linearly in N (more: the reach of later steps meets more obstacles) and a MILP's worst-case time
+exponentially in its binaries.  Measured here (robot maze, 17 obstacles, first ``solve``; README "Map files"):
+N = 10 has 73 binaries and takes 1.4 s, N = 25 505, N = 50 2,033, N = 100 5,183; the shipped car net at N = 10
+takes 1.7 s median / 5.5 s p90 per step (README "Figures").  A step of a real system lasts 0.1-1 s, so no N
+beyond a few tens can run in time: ``MAX_HORIZON`` = 50 rejects the values that only hang (``--horizon 1000``
+did not finish one step in 2 minutes) and keeps 5x the largest horizon anyone has run legal.  Plain Python.
 """
 from __future__ import annotations
 

@@ -150,7 +150,10 @@ def test_animate_writes_a_gif(tmp_path):
 
     out = tmp_path / "anim"
     code = main(["--quiet", "plan-and-track", str(MAP), "--out", str(out), "--animate", "--max-steps", "12"])
-    assert code in (0, 1)
+    s = json.loads((out / "summary.json").read_text())
+    # 12 steps of at most 0.15 m per axis (|v| <= 1 times dt = 0.1, plus 0.005 |u| <= 0.05) cannot cover the 4 m
+    # per axis from the start (1, 1) to the goal (5, 5): the step limit, exit 1
+    assert code == 1 and s["status"] == "step_limit" and s["steps"] == 12, s
     gif = out / "track.gif"
     with Image.open(gif) as im:
         assert im.format == "GIF" and im.n_frames >= 5

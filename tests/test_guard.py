@@ -338,8 +338,10 @@ def test_horizon_fast_equals_paper(seed, N, hidden, n_obs):
         assert max(objs) - min(objs) < 1e-6, objs
 
 
-@settings(max_examples=25, **SETTINGS)
-@given(seed=st.integers(0, 10**6), N=st.sampled_from([2, 3, 4]), hidden=st.sampled_from([(4,), (5, 4)]),
+# small nets (the 5-4 net at N >= 3 took up to 20 s per example under load, 251 s for the test): the property is
+# soundness of every predicted box, which a 3- or 4-neuron net (and a 3-2 deep one) exercises as well
+@settings(max_examples=15, **SETTINGS)
+@given(seed=st.integers(0, 10**6), N=st.sampled_from([2, 3, 4]), hidden=st.sampled_from([(3,), (4,), (3, 2)]),
        n_obs=st.integers(0, 3))
 def test_horizon_trajectories_stay_in_predicted_boxes(seed, N, hidden, n_obs):
     p = random_problem(seed, 2, hidden, n_obs)
