@@ -73,6 +73,8 @@ def files(tmp_path):
     _custom(d, 'file = "double_integrator.npz"\ndynamics = "evil:step"', name="evil.toml")
     _custom(d, 'file = "double_integrator.npz"', "\n[planner]\nbody = true\n", name="custom_body.toml")
     _custom(d, 'file = "double_integrator.npz"\ndynamics = "os:system"', name="os_system.toml")
+    (d / "exit_at_import.py").write_text("import sys\nsys.exit(0)\n")
+    _custom(d, 'file = "double_integrator.npz"\ndynamics = "exit_at_import:step"', name="exit_import.toml")
     import numpy as np
 
     from rrtguard.model import ReluMLP
@@ -124,6 +126,10 @@ ROWS = [
      ["evil.toml", "[model] dynamics", "--trust-code"]),
     ("dynamics-os-system-untrusted", P + ["{in}/os_system.toml", "--out", "{out}"],
      ["os_system.toml", "[model] dynamics", "--trust-code"]),
+    ("dynamics-exits-at-import", P + ["{in}/exit_import.toml", "--out", "{out}", "--trust-code"],
+     ["exit_import.toml", "[model] dynamics", "exit_at_import", "SystemExit"]),
+    ("dynamics-os-system-trusted", P + ["{in}/os_system.toml", "--out", "{out}", "--trust-code"],
+     ["os_system.toml", "[model] dynamics", "start state"]),
     ("model-missing", P + [G, "--out", "{out}", "--model", "{in}/nope.npz"], ["nope.npz"]),
     ("model-wrong-size", P + [G, "--out", "{out}", "--model", "{in}/wrong_size.npz"], ["wrong_size.npz", "input"]),
     ("model-is-map", P + [G, "--out", "{out}", "--model", "{in}/good.toml"], ["good.toml"]),
@@ -273,3 +279,63 @@ def test_map_without_obstacles_writes_valid_json(tmp_path):
     s = json.loads(text)   # strict JSON: no Infinity
     assert "Infinity" not in text and s["min_clearance"] is None and s["status"] == "reached"
 
+
+
+# -- one horizon rule, one run record ------------------------------------------------------------------
+def test_horizon_cap_is_the_same_for_the_api_and_the_platform():
+    from rrtguard import Box, SafetyGuard
+    from rrtguard.limits import MAX_HORIZON, check_horizon
+    from rrtguard.model import robot_net
+    from rrtguard.systems import load_scenario, make_platform
+
+    X, U = Box([0.0, 0.0], [4.0, 4.0]), Box([-0.25, -0.25], [0.25, 0.25])
+    for bad in (0, MAX_HORIZON + 1, 2.0, True, None):
+        with pytest.raises(ValueError, match="SafetyGuard: horizon"):
+            SafetyGuard(robot_net(), X, U, [0.01] * 2, [0.01] * 2, [], horizon=bad)
+        with pytest.raises(ValueError, match="horizon"):
+            check_horizon(bad)
+    assert SafetyGuard(robot_net(), X, U, [0.01] * 2, [0.01] * 2, [], horizon=MAX_HORIZON).horizon == MAX_HORIZON
+    with pytest.raises(ValueError, match="1..50"):
+        make_platform(load_scenario(ROOT / "maps" / "robot_maze.toml"), horizon=MAX_HORIZON + 1)
+
+
+def test_a_hand_built_scenario_without_trust_imports_nothing(files):
+    import dataclasses
+
+    from rrtguard.systems import load_scenario, make_platform
+
+    sc = load_scenario(files / "evil.toml", trust_code=True)
+    untrusted = dataclasses.replace(sc, model={**sc.model, "trusted": False})
+    with pytest.raises(ValueError, match="trust_code=True"):
+        make_platform(untrusted)
+    assert not (files / "MARKER").exists()
+
+
+def test_summary_and_campaign_record_share_the_run_record(tmp_path):
+    """summary.json and a runs.jsonl line carry the same run fields (``runrecord``), with equal values for the
+    same map, seed and mode."""
+    from rrtguard.campaign import run_campaign
+    from rrtguard.runrecord import empty_record
+
+    m = tmp_path / "open.toml"
+    m.write_text(OPEN + WALL)
+    assert _run(["--quiet", "plan-and-track", str(m), "--out", str(tmp_path / "one"), "--seed", "1",
+                 "--disturbance", "corners"]) == 0
+    summary = json.loads((tmp_path / "one" / "summary.json").read_text())
+    run_campaign([m], [1], ["corners"], tmp_path / "camp", progress=False)
+    rec = json.loads((tmp_path / "camp" / "runs.jsonl").read_text().splitlines()[0])
+    shared = set(empty_record()) | {"clearance_of", "x_final", "x_ref_final"}
+    assert shared <= set(summary) and shared <= set(rec)
+    for k in ("status", "reached", "steps", "collisions", "box_escapes", "min_clearance", "path_waypoints",
+              "tracking_error", "x_final", "clearance_of"):
+        assert summary[k] == rec[k], k
+    assert summary["reached_goal"] is summary["reached"] is True
+
+
+def test_run_record_numbers_are_finite_or_none():
+    from rrtguard.runrecord import finite_or_none, value_stats
+
+    assert [finite_or_none(v) for v in (float("inf"), float("-inf"), float("nan"), None, 2)] == [None] * 4 + [2.0]
+    assert value_stats([]) is None
+    s = value_stats([1.0, 2.0, 3.0, 4.0])
+    assert s == {"median": 2.5, "p90": 3.7, "p99": 3.97, "max": 4.0, "n": 4}
