@@ -14,15 +14,26 @@ __all__ = ["Box", "as_vector", "outward"]
 
 
 def as_vector(value, name: str, n: int | None = None, *, nonneg: bool = False) -> np.ndarray:
-    """A finite float64 vector, or a ValueError that names ``name``."""
+    """A finite float64 vector of ``n`` real numbers, or a ValueError that names ``name``.
+
+    The one rule for every vector argument (eps_x, eps_u, eps_y, y, x_ref, u_nominal, box corners): it has
+    exactly ``n`` entries.  A scalar is not broadcast (it is a vector only where n = 1): a scalar where a
+    vector is expected is more often a mistake (a state given for a single coordinate) than a shorthand.
+    Complex, text and object values are rejected, never cast."""
     try:
-        v = np.array(value, dtype=np.float64).reshape(-1) if np.ndim(value) <= 1 else None
-    except (TypeError, ValueError):
+        arr = np.asarray(value)
+        if arr.dtype.kind == "c":
+            raise ValueError(f"{name}: holds complex numbers; expected real numbers")
+        v = np.array(arr, dtype=np.float64).reshape(-1) if arr.ndim <= 1 else None
+    except (TypeError, ValueError) as exc:
+        if str(exc).startswith(name):
+            raise
         raise ValueError(f"{name}: expected a list of numbers, got {value!r}") from None
     if v is None:
         raise ValueError(f"{name}: expected a flat list of numbers, got shape {np.shape(value)}")
     if n is not None and v.shape[0] != n:
-        raise ValueError(f"{name}: expected {n} numbers, got {v.shape[0]}")
+        got = "a scalar" if arr.ndim == 0 else f"{v.shape[0]}"
+        raise ValueError(f"{name}: expected {n} numbers, got {got}")
     if not np.all(np.isfinite(v)):
         raise ValueError(f"{name}: every number must be finite, got {v.tolist()}")
     if nonneg and np.any(v < 0):

@@ -55,8 +55,7 @@ def _stats(values, keys) -> dict | None:
 
 def _load_inputs(args):
     """Everything the user gave us, validated, before any output is written."""
-    from .boxes import as_vector
-    from .io import load_model_with_extras
+    from .io import load_model_with_extras, model_eps_x
     from .systems import load_scenario, make_platform
 
     _check_plan_time(args)
@@ -70,8 +69,7 @@ def _load_inputs(args):
         if args.model is not None:
             model, extras = load_model_with_extras(args.model)
             model.check_io(n_x, n_u, where=f"{args.model}")
-            if "eps_x" in extras:
-                eps_x = as_vector(extras["eps_x"], f"{args.model}: eps_x", n_x, nonneg=True)
+            eps_x = model_eps_x(args.model, extras, scenario.state_box)
         overrides = {"time_limit": args.plan_time}
         return make_platform(scenario, model, eps_x, planner=overrides, horizon=args.horizon)
     except ValueError as exc:

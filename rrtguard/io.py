@@ -13,16 +13,29 @@ starts and ends with an affine map.
 """
 from __future__ import annotations
 
+import os
+import re
+import stat
+import textwrap
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from .boxes import Box, as_vector
 from .model import ReluMLP
 
-__all__ = ["load_model", "load_model_with_extras", "save_onnx", "SUFFIXES"]
+__all__ = ["load_model", "load_model_with_extras", "load_npz", "model_eps_x", "save_onnx", "SUFFIXES", "EXTRAS",
+           "MAX_ENTRIES"]
 
 SUFFIXES = (".npz", ".pt", ".pth", ".onnx")
 _ONNX_OPS = ("Gemm", "MatMul", "Add", "Relu", "Identity", "Flatten", "Reshape", "Constant")
+#: the arrays an .npz model file may hold besides W0, b0, W1, b1, ... (what ``save_car_model`` writes)
+EXTRAS = ("eps_x", "eps_x_empirical_train", "eps_x_empirical_test")
+#: numbers an .npz model file may hold in all (its headers are read and checked before any array is
+#: allocated): 5e7 float64 = 400 MB, some 7000 x 7000 weights, far beyond what the MILP guard can use
+MAX_ENTRIES = 50_000_000
+_LAYER = re.compile(r"([Wb])(0|[1-9][0-9]*)")
 
 
 def load_model(path) -> ReluMLP:
@@ -34,16 +47,121 @@ def load_model_with_extras(path) -> tuple[ReluMLP, dict[str, np.ndarray]]:
     """(network, extras): extras are the .npz arrays besides W0, b0, ... (e.g. ``eps_x``); {} for torch and ONNX."""
     path = Path(path)
     suffix = path.suffix.lower()
-    if suffix == ".npz":
-        return ReluMLP.load_with_extras(path)
     if suffix not in SUFFIXES:
         raise ValueError(f"{path}: unknown model file type {path.suffix or '(no suffix)'!r}; "
                          f"supported: {', '.join(SUFFIXES)}")
-    if not path.is_file():
-        raise ValueError(f"{path}: no such model file")
+    _check_regular(path)
+    if suffix == ".npz":
+        return load_npz(path)
     if suffix == ".onnx":
         return load_onnx(path), {}
     return load_torch(path), {}
+
+
+def _check_regular(path: Path) -> None:
+    """stat before open: a FIFO, a device or a directory must not block or be read as a model."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such model file") from None
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read the model file ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"{path}: not a regular file (a model must be a file, not a directory, FIFO or device)")
+
+
+def model_eps_x(path, extras: dict, state_box: Box) -> np.ndarray | None:
+    """The model file's eps_x (None when it has none), or a ValueError naming the file and the field.
+
+    Bound: eps_x[j] < width(X)[j] / 2.  Every certified box is at least 2 eps_x wide (eq. mip_actual_reachable)
+    and must lie inside X, so a larger eps_x could never certify a control: it is a wrong file, not a guard
+    failure."""
+    if "eps_x" not in extras:
+        return None
+    eps = as_vector(extras["eps_x"], f"{path}: eps_x", state_box.dim, nonneg=True)
+    bad = np.flatnonzero(2 * eps >= state_box.width)
+    if bad.size:
+        j = int(bad[0])
+        raise ValueError(f"{path}: eps_x[{j}] = {eps[j]:g} is at least half the width of X in dimension {j} "
+                         f"({state_box.width[j]:g}): no certified box (2 eps_x wide) could fit in X")
+    return eps
+
+
+# -- .npz -----------------------------------------------------------------------------------------
+
+def load_npz(path) -> tuple[ReluMLP, dict[str, np.ndarray]]:
+    """(network, extras) from an .npz of ``W0, b0, W1, b1, ...`` and optionally the ``EXTRAS`` arrays.
+
+    Every array's header is read first: only real numbers (no object, string, complex arrays), at most
+    ``MAX_ENTRIES`` numbers in all; the layer names must run W0, b0 .. W{n-1}, b{n-1} without a gap and no
+    other name may appear.  Any problem is one ValueError naming the file (and the array)."""
+    path = Path(path)
+    _check_regular(path)
+    with open(path, "rb") as f:
+        magic = f.read(6)
+    if magic == b"\x93NUMPY":
+        raise ValueError(f"{path}: is a single .npy array renamed .npz; save the network with "
+                         f"numpy.savez(path, W0=..., b0=..., ...) or ReluMLP.save")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            headers = _npz_headers(zf, path)
+    except zipfile.BadZipFile:
+        raise ValueError(f"{path}: not a readable .npz model file (not a zip archive)") from None
+    except (OSError, EOFError, RuntimeError, NotImplementedError) as exc:  # truncated, encrypted, odd zip
+        raise ValueError(f"{path}: not a readable .npz model file ({type(exc).__name__}: {_short(exc)})") from None
+    names = set(headers)
+    layers = sorted((int(m.group(2)), m.group(1)) for m in map(_LAYER.fullmatch, names) if m)
+    n = 1 + max((i for i, _ in layers), default=-1)
+    if n == 0:
+        raise ValueError(f"{path}: no array W0 (expected W0, b0, W1, b1, ...)")
+    missing = [f"{k}{i}" for i in range(n) for k in "Wb" if f"{k}{i}" not in names]
+    if missing:
+        raise ValueError(f"{path}: missing array{'s' if len(missing) > 1 else ''} {', '.join(missing)} "
+                         f"(a model file holds W0, b0, ..., W{n - 1}, b{n - 1} without gaps)")
+    unknown = sorted(names - {f"{k}{i}" for i in range(n) for k in "Wb"} - set(EXTRAS))
+    if unknown:
+        raise ValueError(f"{path}: unknown array{'s' if len(unknown) > 1 else ''} {', '.join(unknown)} (a model "
+                         f"file holds W0, b0, W1, b1, ... and optionally {', '.join(EXTRAS)})")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in names}
+    except Exception as exc:  # a data block shorter than its header claims, a CRC error ...
+        raise ValueError(f"{path}: not a readable .npz model file ({type(exc).__name__}: {_short(exc)})") from None
+    extras = {k: arrays[k] for k in EXTRAS if k in arrays}
+    return ReluMLP([(arrays[f"W{i}"], arrays[f"b{i}"]) for i in range(n)], name=str(path)), extras
+
+
+def _npz_headers(zf: zipfile.ZipFile, path: Path) -> dict[str, tuple]:
+    """{array name: (shape, dtype)} from the .npy headers inside the archive, checked before any array is read."""
+    out, total = {}, 0
+    for info in zf.infolist():
+        if not info.filename.endswith(".npy"):
+            raise ValueError(f"{path}: holds {info.filename!r}, not an array (an .npz holds only .npy members)")
+        name = info.filename[:-4]
+        with zf.open(info) as f:
+            try:
+                version = np.lib.format.read_magic(f)
+                shape, _, dtype = (np.lib.format.read_array_header_1_0(f) if version == (1, 0) else
+                                   np.lib.format.read_array_header_2_0(f))
+            except ValueError as exc:
+                raise ValueError(f"{path}: array {name!r} has a malformed header ({_short(exc)})") from None
+        if dtype.kind not in "fiu" or dtype.fields is not None:
+            what = {"c": "complex numbers (a network's weights are real)", "O": "Python objects",
+                    "U": "text", "S": "bytes", "b": "booleans"}.get(dtype.kind, f"dtype {dtype}")
+            raise ValueError(f"{path}: array {name!r} holds {what}, not real numbers")
+        size = int(np.prod(shape, dtype=object))
+        total += size
+        if total > MAX_ENTRIES or info.file_size > 8 * MAX_ENTRIES + 4096:
+            raise ValueError(f"{path}: array {name!r} claims shape {tuple(shape)}; a model file may hold at most "
+                             f"{MAX_ENTRIES:,} numbers in all")
+        out[name] = (shape, dtype)
+    return out
+
+
+def _short(exc: BaseException, width: int = 160) -> str:
+    """An exception's text on one line, shortened at a word boundary (no ANSI colours)."""
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc))
+    return textwrap.shorten(" ".join(text.split()), width, placeholder=" ...") or type(exc).__name__
 
 
 # -- torch ----------------------------------------------------------------------------------------
@@ -54,6 +172,10 @@ def load_torch(path) -> ReluMLP:
     import torch
     import torch.nn as nn
 
+    _check_regular(path)
+    if _is_torchscript(path):
+        raise ValueError(f"{path}: is a TorchScript archive (torch.jit.save); rrtguard reads a whole "
+                         f"torch.nn.Sequential saved with torch.save(model)")
     # weights_only: no arbitrary pickled code runs; the allow-list lets common non-ReLU layers load so
     # that from_torch can name them instead of failing inside the unpickler
     allowed = [nn.Sequential, nn.Linear, nn.ReLU, nn.Tanh, nn.Sigmoid, nn.LeakyReLU, nn.GELU, nn.ELU,
@@ -64,18 +186,33 @@ def load_torch(path) -> ReluMLP:
     except FileNotFoundError:
         raise ValueError(f"{path}: no such model file") from None
     except Exception as exc:  # UnpicklingError, RuntimeError (truncated zip), EOFError ...
-        import re
-
         text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc))
         unknown = re.search(r"Unsupported global: GLOBAL ([\w.]+)", text)
+        blocked = re.search(r"unsupported GLOBAL ([\w.]+) whose module", text)
         cause = (f"it contains {unknown.group(1)}; only Linear and ReLU layers are supported" if unknown else
-                 f"{type(exc).__name__}: {' '.join(text.split())[:120]}")
+                 f"it would call {blocked.group(1)}, which the weights-only loader refuses" if blocked else
+                 f"{type(exc).__name__}: {_short(exc)}")
         raise ValueError(f"{path}: not a torch.nn.Sequential of Linear and ReLU layers saved with torch.save "
                          f"({cause})") from None
     if not isinstance(obj, nn.Module):
         raise ValueError(f"{path}: holds a {type(obj).__name__}, expected a whole torch.nn.Sequential "
                          f"(torch.save(model), not its state_dict)")
-    return ReluMLP.from_torch(obj, name=str(path))
+    try:
+        return ReluMLP.from_torch(obj, name=str(path))
+    except ValueError:
+        raise
+    except Exception as exc:  # a crafted module whose tensors do not convert
+        raise ValueError(f"{path}: its layers do not convert to float64 arrays ({type(exc).__name__}: "
+                         f"{_short(exc)})") from None
+
+
+def _is_torchscript(path: Path) -> bool:
+    """torch.jit.save archives hold code/ and constants.pkl; torch.save's hold data.pkl only."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return any(n.endswith("/constants.pkl") or n == "constants.pkl" for n in zf.namelist())
+    except (zipfile.BadZipFile, OSError):
+        return False
 
 
 # -- ONNX in --------------------------------------------------------------------------------------

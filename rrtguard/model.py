@@ -49,14 +49,40 @@ def interval_affine(W: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray
 @dataclass(frozen=True)
 class LayerBounds:
     """Interval bounds of one propagation: ``pre[i]`` = (lo, hi) of hat z_{i+1} (pre-activation of layer
-    i+1; the last entry is the network output), ``post[i]`` = (lo, hi) of z_i (post-ReLU; post[0] is the input)."""
+    i+1; the last entry is the network output)."""
 
     pre: list[tuple[np.ndarray, np.ndarray]]
-    post: list[tuple[np.ndarray, np.ndarray]]
 
     @property
     def output(self) -> tuple[np.ndarray, np.ndarray]:
         return self.pre[-1]
+
+
+def _real_array(a, what: str) -> np.ndarray:
+    """A float64 copy of real numbers (int, uint or float); complex, object, text, bool: a ValueError naming
+    ``what`` (a complex weight cast to float would silently lose its imaginary part)."""
+    try:
+        arr = np.asarray(a)
+    except Exception as exc:
+        raise ValueError(f"{what}: not an array of numbers ({type(exc).__name__})") from None
+    if arr.dtype.kind not in "fiu" or arr.dtype.fields is not None:
+        kind = {"c": "complex", "O": "Python objects", "U": "text", "S": "bytes", "b": "booleans"}
+        raise ValueError(f"{what}: must hold real numbers, got {kind.get(arr.dtype.kind, f'dtype {arr.dtype}')}")
+    return np.array(arr, dtype=np.float64)
+
+
+def _torch_array(t, what: str) -> np.ndarray:
+    """A torch parameter as a float64 array: dense, real, on any device; else a ValueError naming ``what``."""
+    import torch
+
+    if not isinstance(t, torch.Tensor):
+        raise ValueError(f"{what}: is a {type(t).__name__}, not a tensor")
+    if t.layout != torch.strided:
+        raise ValueError(f"{what}: is a {t.layout} tensor; only dense tensors are supported")
+    if t.is_complex() or not (t.is_floating_point() or t.dtype in (torch.int8, torch.int16, torch.int32,
+                                                                    torch.int64, torch.uint8)):
+        raise ValueError(f"{what}: must hold real numbers, got {t.dtype}")
+    return t.detach().cpu().double().numpy()
 
 
 class ReluMLP:
@@ -72,10 +98,11 @@ class ReluMLP:
                 W, b = layer
             except (TypeError, ValueError):
                 raise ValueError(f"{name}: layer {i} must be a pair (W, b)") from None
-            W = np.array(W, dtype=np.float64)
-            b = np.array(b, dtype=np.float64).reshape(-1)
+            W, b = _real_array(W, f"{name}: W{i}"), _real_array(b, f"{name}: b{i}")
             if W.ndim != 2:
                 raise ValueError(f"{name}: W{i} must be a matrix, got shape {W.shape}")
+            if b.ndim != 1:  # never flattened: a (2, 2) bias is a wrong file, not 4 biases
+                raise ValueError(f"{name}: b{i} must be a vector of {W.shape[0]} entries, got shape {b.shape}")
             if b.shape[0] != W.shape[0]:
                 raise ValueError(f"{name}: b{i} has {b.shape[0]} entries but W{i} has {W.shape[0]} rows")
             if prev is not None and W.shape[1] != prev:
@@ -130,15 +157,13 @@ class ReluMLP:
         b_ = np.asarray(hi, dtype=np.float64)
         if a.shape[-1] != self.n_in or b_.shape != a.shape:
             raise ValueError(f"{self.name}: input box must have {self.n_in} entries, got {a.shape} and {b_.shape}")
-        post = [(a, b_)]
         pre = []
         for i, (W, b) in enumerate(self.layers):
             pl, ph = interval_affine(W, b, a, b_, outward=outward)
             pre.append((pl, ph))
             if i < len(self.layers) - 1:
                 a, b_ = np.maximum(pl, 0.0), np.maximum(ph, 0.0)
-                post.append((a, b_))
-        return LayerBounds(pre=pre, post=post)
+        return LayerBounds(pre=pre)
 
     def output_bounds(self, lo, hi, outward: bool = False) -> tuple[np.ndarray, np.ndarray]:
         return self.interval_bounds(lo, hi, outward=outward).output
@@ -152,43 +177,13 @@ class ReluMLP:
         return out
 
     def save(self, path, **extra) -> None:
-        """Write ``W0, b0, W1, b1, ...`` (plus any ``extra`` arrays, e.g. eps_x) to an .npz file, atomically."""
+        """Write ``W0, b0, W1, b1, ...`` (plus any ``extra`` arrays, e.g. eps_x) to an .npz file, atomically.
+
+        ``rrtguard.io.load_model`` reads it back (and .pt/.pth and ONNX files by suffix)."""
         path = Path(path)
         tmp = path.with_name(path.name + ".tmp.npz")
         np.savez(tmp, **self.arrays(), **{k: np.asarray(v) for k, v in extra.items()})
         tmp.replace(path)
-
-    @classmethod
-    def load(cls, path) -> ReluMLP:
-        """Read an .npz holding ``W0, b0, W1, b1, ...``; errors name the file and the array.
-
-        ``rrtguard.io.load_model`` reads .npz, torch (.pt/.pth) and ONNX files by suffix."""
-        model, _ = cls.load_with_extras(path)
-        return model
-
-    @classmethod
-    def load_with_extras(cls, path) -> tuple[ReluMLP, dict[str, np.ndarray]]:
-        path = Path(path)
-        try:
-            data = np.load(path, allow_pickle=False)
-        except FileNotFoundError:
-            raise ValueError(f"{path}: no such model file") from None
-        except Exception as exc:  # zipfile.BadZipFile, OSError, ValueError from numpy
-            raise ValueError(f"{path}: not a readable .npz model file ({exc})") from None
-        with data:
-            names = set(data.files)
-            n = 0
-            while f"W{n}" in names:
-                n += 1
-            if n == 0:
-                raise ValueError(f"{path}: no array W0 (expected W0, b0, W1, b1, ...)")
-            layers = []
-            for i in range(n):
-                if f"b{i}" not in names:
-                    raise ValueError(f"{path}: W{i} has no matching b{i}")
-                layers.append((data[f"W{i}"], data[f"b{i}"]))
-            extras = {k: data[k] for k in names if not (k[:1] in "Wb" and k[1:].isdigit())}
-        return cls(layers, name=str(path)), extras
 
     # -- torch ----------------------------------------------------------------------------
     @classmethod
@@ -205,8 +200,8 @@ class ReluMLP:
             if isinstance(m, nn.Linear):
                 if not expect_linear:
                     raise ValueError(f"{name}: layer {k} is Linear right after Linear; put a ReLU between them")
-                W = m.weight.detach().cpu().double().numpy()
-                b = (m.bias.detach().cpu().double().numpy() if m.bias is not None else np.zeros(W.shape[0]))
+                W = _torch_array(m.weight, f"{name}: layer {k} weight")
+                b = _torch_array(m.bias, f"{name}: layer {k} bias") if m.bias is not None else np.zeros(W.shape[0])
                 layers.append((W, b))
                 expect_linear = False
             elif isinstance(m, nn.ReLU):

@@ -57,9 +57,9 @@ def test_car_cli_summary_has_body_outline(tmp_path):
     outline = np.asarray(summary["body_outline"])
     assert outline.shape == (4, 2)
     assert np.isclose(outline[:, 1].max() - outline[:, 1].min(), 2.0)  # 2 m wide
-    from rrtguard.model import ReluMLP
+    from rrtguard.io import load_model_with_extras
 
-    _, extras = ReluMLP.load_with_extras(out / "model.npz")
+    _, extras = load_model_with_extras(out / "model.npz")
     assert extras["eps_x"].shape == (3,) and np.all(extras["eps_x"] > 0)
 
 

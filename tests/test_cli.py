@@ -8,6 +8,7 @@ import pytest
 from conftest import ROBOT_MAZE
 
 from rrtguard.cli import main
+from rrtguard.io import load_model
 from rrtguard.model import ReluMLP
 
 
@@ -38,7 +39,7 @@ def test_plan_and_track_writes_every_file(tmp_path):
     assert len(plan["edges"]) == len(plan["controls"]) == len(plan["nodes"]) - 1
     assert summary["tree_nodes"] == len(plan["nodes"]) and summary["path_waypoints"] == len(plan["reference"])
     # anyone can recompute every box from model.npz: check a few steps with plain interval arithmetic
-    model = ReluMLP.load(out / "model.npz")
+    model = load_model(out / "model.npz")
     eps_x, eps_u = np.full(2, 0.05), np.full(2, 0.05)
     for r in trace[:: max(1, len(trace) // 10)]:
         y, ey, u = np.array(r["y"]), np.array(r["eps_y"]), np.array(r["u_cmd"])

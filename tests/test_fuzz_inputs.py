@@ -17,7 +17,8 @@ from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
 from rrtguard.cli import main
-from rrtguard.model import ReluMLP, robot_net
+from rrtguard.io import load_model
+from rrtguard.model import robot_net
 from rrtguard.scenario import Scenario
 from rrtguard.systems import load_scenario
 
@@ -279,7 +280,7 @@ def test_a_torch_relu_model_is_accepted_and_exact(small_map, tmp_path, capsys):
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert s["reached_goal"] and s["collisions"] == 0 and s["box_escapes"] == 0
     assert s["disturbance"] == "adversarial"
-    assert ReluMLP.load(tmp_path / "run" / "model.npz").layers[0][0].tolist() == model.layers[0][0].tolist()
+    assert load_model(tmp_path / "run" / "model.npz").layers[0][0].tolist() == model.layers[0][0].tolist()
 
 
 # -- command lines ------------------------------------------------------------------------

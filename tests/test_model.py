@@ -6,6 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from rrtguard.io import load_model, load_model_with_extras
 from rrtguard.model import ReluMLP, interval_affine, robot_net
 
 
@@ -46,7 +47,7 @@ def test_npz_round_trip_exact(tmp_path):
     net = _rand_net(rng, [4, 6, 2])
     p = tmp_path / "m.npz"
     net.save(p, eps_x=np.array([0.1, 0.2]))
-    back, extras = ReluMLP.load_with_extras(p)
+    back, extras = load_model_with_extras(p)
     assert all(np.array_equal(a, b) for (a, _), (b, _) in zip(net.layers, back.layers))
     assert all(np.array_equal(a, b) for (_, a), (_, b) in zip(net.layers, back.layers))
     assert np.array_equal(extras["eps_x"], [0.1, 0.2])
@@ -54,15 +55,15 @@ def test_npz_round_trip_exact(tmp_path):
 
 def test_load_errors_name_the_file(tmp_path):
     with pytest.raises(ValueError, match="no such model file"):
-        ReluMLP.load(tmp_path / "missing.npz")
+        load_model(tmp_path / "missing.npz")
     bad = tmp_path / "bad.npz"
     np.savez(bad, W0=np.ones((2, 2)))
-    with pytest.raises(ValueError, match="bad.npz: W0 has no matching b0"):
-        ReluMLP.load(bad)
+    with pytest.raises(ValueError, match="bad.npz: missing array b0"):
+        load_model(bad)
     junk = tmp_path / "junk.npz"
     junk.write_text("not a zip")
     with pytest.raises(ValueError, match="junk.npz"):
-        ReluMLP.load(junk)
+        load_model(junk)
 
 
 def test_shape_errors():

@@ -338,7 +338,7 @@ class TrueCar:
     def interval_bounds(self, lo, hi, outward=False):
         from rrtguard.model import LayerBounds
 
-        return LayerBounds(pre=[(lo[:3] - 1.0, hi[:3] + 1.0)], post=[])
+        return LayerBounds(pre=[(lo[:3] - 1.0, hi[:3] + 1.0)])
 
 
 def check_car_tree(sc, model, r, clearance, tol):

@@ -5,6 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rrtguard.boxes import Box
+from rrtguard.io import load_model_with_extras
 from rrtguard.learning import (
     bound_eps_x,
     car_domain,
@@ -39,7 +40,7 @@ def test_tiny_training_writes_a_loadable_model(tiny, tmp_path):
     rng = np.random.default_rng(0)
     x, u = X_PAPER.sample(rng, 500), U_PAPER.sample(rng, 500)
     np.testing.assert_array_equal(model.step(x, u), tiny.model.step(x, u))
-    _, extras = ReluMLP.load_with_extras(path)
+    _, extras = load_model_with_extras(path)
     assert {"eps_x_empirical_test", "eps_x_empirical_train"} <= set(extras)
     # the rigorous bound dominates both sample maxima
     assert np.all(tiny.eps_x >= tiny.eps_x_test) and np.all(tiny.eps_x >= tiny.eps_x_train)

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..boxes import Box
+from ..io import load_npz
 from ..model import ReluMLP
 
 __all__ = ["SHIPPED_MODEL", "car_domain", "true_increment", "check_kinematics", "save_car_model", "load_car_model",
@@ -115,7 +116,7 @@ def save_car_model(result, path) -> None:
 
 def load_car_model(path) -> tuple[ReluMLP, np.ndarray]:
     """(model, eps_x) from a car model file; a ValueError names the file when eps_x is missing or bad."""
-    model, extras = ReluMLP.load_with_extras(path)
+    model, extras = load_npz(path)
     model.check_io(3, 2, where=str(path))
     if "eps_x" not in extras:
         raise ValueError(f"{path}: no array eps_x (the model error bound) in the car model file")
