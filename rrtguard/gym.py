@@ -9,8 +9,16 @@ measured state, ``state_of(obs)`` (default: the observation itself).  Needs ``gy
 
 ``info["rrtguard"]`` after each step: ``status`` (the guard's), ``u_nominal``, ``u_safe`` (the applied
 action), ``intervened`` (u_safe differs from u_nominal, or no certified control existed), ``box_lower`` /
-``box_upper`` (the certified box, None when there is none), ``ms`` (filter wall time) and ``fallback``
-(True when ``on_infeasible`` supplied the action).
+``box_upper`` (the certified box, None when there is none), ``ms`` (filter wall time), ``fallback``
+(True when ``on_infeasible`` supplied the action), ``source`` (``"guard"``, ``"nominal"`` or ``"callable"``:
+who chose the applied action), ``clipped`` (the "nominal" fallback clipped u_nominal into the action space)
+and ``in_action_space`` (False only when a user callable returned an action outside it: applied as given).
+
+The applied action is always inside the environment's action space, except when a user callable
+``on_infeasible`` returns one outside it (then ``in_action_space`` is False): a certified control lies in the
+guard's U, which must lie inside the action space (checked at construction), and the "nominal" fallback clips
+u_nominal into the action space.  A huge finite u_nominal is clipped into U by ``guard.filter`` first; a
+non-finite one is a ValueError.
 """
 from __future__ import annotations
 
@@ -43,9 +51,10 @@ class SafetyFilterWrapper(gym.Wrapper):
     step) or a callable (obs, u_nominal, result) -> action.
     atol: u_safe counts as an intervention when it differs from u_nominal by more than this (l_inf).
     use_prior: intersect the measured box [y - eps_y, y + eps_y] with the last certified box, which also holds
-    the true state (as the closed loop's localizer does with its prior); without it a policy that pushes
-    toward an obstacle rides the certified box's edge, and the next measurement, up to 2 eps_y beyond it,
-    can leave no certified control.  An empty intersection (a bound was violated) falls back to the measurement.
+    the true state (``guard.filter(..., prior=box)``, ``rrtguard.measurement.MeasuredSet``); without it a
+    policy that pushes toward an obstacle rides the certified box's edge, and the next measurement, up to
+    2 eps_y beyond it, can leave no certified control.  An empty intersection (a bound was violated) is no
+    certified control ("infeasible", then ``on_infeasible``), never a silent fall-back to the measurement.
     """
 
     def __init__(self, env: gym.Env, guard, eps_y, state_of: Callable[[Any], np.ndarray] | None = None,
@@ -59,6 +68,16 @@ class SafetyFilterWrapper(gym.Wrapper):
                              f"(obs, u_nominal, result) -> action, got {on_infeasible!r}")
         if state_of is not None and not callable(state_of):
             raise ValueError("SafetyFilterWrapper: state_of must be a callable obs -> state")
+        space = env.action_space
+        if not isinstance(space, gym.spaces.Box):
+            raise ValueError(f"SafetyFilterWrapper: the environment's action space must be a gymnasium.spaces.Box "
+                             f"(continuous actions), got {type(space).__name__}")
+        self._a_lo, self._a_hi = (np.asarray(space.low, dtype=np.float64).reshape(-1),
+                                  np.asarray(space.high, dtype=np.float64).reshape(-1))
+        U = getattr(guard, "control_box", None)
+        if U is not None and (U.dim != self._a_lo.size or np.any(U.lower < self._a_lo) or np.any(U.upper > self._a_hi)):
+            raise ValueError(f"SafetyFilterWrapper: the guard's control box {U} must lie inside the environment's "
+                             f"action space [{self._a_lo.tolist()}, {self._a_hi.tolist()}]")
         self.guard, self.eps_y, self.on_infeasible, self.atol = guard, eps_y, on_infeasible, float(atol)
         self.state_of = state_of or (lambda obs: obs)
         self._obs = None
@@ -72,17 +91,6 @@ class SafetyFilterWrapper(gym.Wrapper):
     def _eps(self, obs) -> np.ndarray:
         return np.asarray(self.eps_y(obs) if callable(self.eps_y) else self.eps_y, dtype=np.float64)
 
-    def _measurement(self, obs) -> tuple[np.ndarray, np.ndarray]:
-        """(y, eps_y), narrowed to the last certified box when ``use_prior``."""
-        y, ey = np.asarray(self.state_of(obs), dtype=np.float64), self._eps(obs)
-        if self._prior is None:
-            return y, ey
-        lo, hi = np.maximum(y - ey, self._prior.lower), np.minimum(y + ey, self._prior.upper)
-        if np.any(lo > hi):
-            return y, ey
-        c = (lo + hi) / 2
-        return c, np.nextafter((hi - lo) / 2, np.inf) + 2 * np.spacing(np.abs(c))   # room for c's rounding
-
     def filter(self, u_nominal) -> tuple[np.ndarray, dict]:
         """(the action to apply, the info record) for the current observation."""
         if self._obs is None:
@@ -90,21 +98,25 @@ class SafetyFilterWrapper(gym.Wrapper):
         obs = self._obs
         u_nom = np.asarray(u_nominal, dtype=np.float64).reshape(-1)
         t0 = time.perf_counter()
-        y, ey = self._measurement(obs)
-        res = self.guard.filter(y, ey, u_nom)
+        y, ey = np.asarray(self.state_of(obs), dtype=np.float64), self._eps(obs)
+        prior = {"prior": self._prior} if self._prior is not None else {}
+        res = self.guard.filter(y, ey, u_nom, **prior)
         ms = (time.perf_counter() - t0) * 1e3
-        fallback = not res.ok
+        fallback, clipped = not res.ok, False
         if res.ok:
-            u = np.asarray(res.u, dtype=np.float64)
+            u, source = np.asarray(res.u, dtype=np.float64), "guard"
         elif self.on_infeasible == "raise":
             raise InfeasibleAction(f"rrtguard: no certified control ({res.status}: {res.message})", res, u_nom)
         elif self.on_infeasible == "nominal":
-            u = u_nom
+            u, source = np.clip(u_nom, self._a_lo, self._a_hi), "nominal"
+            clipped = bool(np.any(u != u_nom))
         else:
-            u = np.asarray(self.on_infeasible(obs, u_nom, res), dtype=np.float64)
+            u, source = np.asarray(self.on_infeasible(obs, u_nom, res), dtype=np.float64), "callable"
         box = res.box
         self._prior = box if (self.use_prior and not fallback) else None
-        info = {"status": str(res.status), "u_nominal": u_nom, "u_safe": u, "fallback": fallback,
+        inside = bool(u.shape == self._a_lo.shape and np.all(u >= self._a_lo) and np.all(u <= self._a_hi))
+        info = {"status": str(res.status), "u_nominal": u_nom, "u_safe": u, "fallback": fallback, "source": source,
+                "clipped": clipped, "in_action_space": inside,
                 "intervened": bool(fallback or np.max(np.abs(u - u_nom), initial=0.0) > self.atol),
                 "box_lower": None if box is None else box.lower, "box_upper": None if box is None else box.upper,
                 "ms": ms}

@@ -113,16 +113,20 @@ def _guarded_control(platform: Platform, guard, meas, x_ref, res: TrackResult, o
 
     Shifted-tail fallback: when the MILP finds no certified control and ``tail`` (the last applied plan's
     remaining controls, horizon > 1) is not empty, the tail is re-certified from this measurement intersected
-    with the last certified box (``SafetyGuard.recertify``) and used when every one of its boxes passes."""
-    from .control.certificate import certify_arrays
+    with the last certified box (``SafetyGuard.recertify``) and used when every one of its boxes passes.
+    The loop's re-check starts from the same input set as the guard call whose control it applies (the
+    measurement alone for ``solve``, the measurement cap ``prior`` for the tail: ``MeasuredSet``)."""
+    from .control.certificate import certify_measured
+    from .measurement import MeasuredSet
 
     sc = platform.scenario
     t0 = time.perf_counter()
     sol = guard.solve(meas.y, meas.eps_y, x_ref if len(x_ref) > 1 else x_ref[0])
+    used_prior = None
     if sol.status in ("infeasible", "uncertified") and tail is not None and len(tail):
         kept = guard.recertify(meas.y, meas.eps_y, tail, prior)
         if kept.ok:
-            sol = kept
+            sol, used_prior = kept, prior
             res.fallback_steps += 1
     res.guard_ms.append((time.perf_counter() - t0) * 1e3)
     if sol.status == "error":
@@ -130,8 +134,9 @@ def _guarded_control(platform: Platform, guard, meas, x_ref, res: TrackResult, o
     if sol.status != "optimal":
         return sol, (RunStatus.STUCK, f"{sol.status}: {sol.message}")
     # belt and braces: an independent re-check of exactly the control we are about to apply
-    cert = certify_arrays(platform.model, sc.state_box, sc.control_box, platform.eps_x, platform.eps_u, *obs,
-                          meas.y, meas.eps_y, np.asarray(sol.u, float), margin=guard.cert_margin)
+    inputs = MeasuredSet(meas.y, meas.eps_y, sc.state_box, used_prior, where="tracking")
+    cert = certify_measured(platform.model, sc.state_box, sc.control_box, platform.eps_x, platform.eps_u, *obs,
+                            inputs, [np.asarray(sol.u, float)], guard.cert_margin)[0]
     if not cert.ok:
         return sol, (RunStatus.ERROR, f"the guard's certified control failed the loop's re-check: {cert.reason}")
     return sol, None

@@ -3,7 +3,7 @@ last plan's remaining controls, re-certified from any new measurement intersecte
 always pass -- checked by sampling true states, new measurements and the continuation's true trajectories."""
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from test_guard_helpers import make_guard, random_problem
 
@@ -22,8 +22,7 @@ def test_shifted_tail_always_recertifies_and_holds(seed, horizon, hidden):
     p = random_problem(seed, 2, hidden, 2)
     g = make_guard(p, horizon=horizon)
     r = g.solve(p["y"], p["eps_y"], p["x_ref"])
-    if not r.ok:
-        return
+    assume(r.ok)  # the claim is about the step after a solved one (about 97 % of these random problems)
     rng = np.random.default_rng(seed)
     lo = np.maximum(p["X"].lower, p["y"] - p["eps_y"])
     hi = np.minimum(p["X"].upper, p["y"] + p["eps_y"])

@@ -2,6 +2,7 @@
 against a brute-force grid, equal optima across encodings and backends, clear errors on bad input."""
 import dataclasses
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from test_guard_helpers import make_guard, random_problem, sample_next_states, s
 from rrtguard import Box, SafetyGuard
 from rrtguard.control import GuardResult, GuardStatus
 from rrtguard.control import highs_backend as HB
+from rrtguard.control.guard import DEFAULT_TIME_LIMIT
 from rrtguard.model import robot_net
 
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -180,13 +182,20 @@ def test_cvxpy_grows_slots_and_weights_apply():
     assert rw.objective <= r1.objective + 1e-9
 
 
-def test_time_limit_gives_error_not_exception():
-    p = random_problem(3, 2, (6, 6), 5)
-    g = make_guard(p, encoding="paper", time_limit=1e-9)
-    r = g.solve(p["y"], p["eps_y"], p["x_ref"])
-    assert r.status in ("error", "optimal", "infeasible")
-    if r.status == "error":
-        assert r.u is None and r.message
+@pytest.mark.parametrize("backend", ["highs", "cvxpy"])
+def test_time_limit_gives_timeout_and_no_control(backend):
+    """A MILP that needs ~3 s of branch and bound (28 free binaries, horizon 3) under a 0.05 s limit: status
+    "timeout", no control, no box (HiGHS's incumbent is not applied), for solve and filter alike."""
+    p = random_problem(35, 2, (4, 3), 0)
+    g = make_guard(p, horizon=3, time_limit=0.05, backend=backend)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # cvxpy: "Solution may be inaccurate" on the interrupted run
+        results = [g.solve(p["y"], p["eps_y"], p["x_ref"]), g.filter(p["y"], p["eps_y"], [0.3, 0.1])]
+    for r in results:
+        assert r.status == GuardStatus.TIMEOUT and not r.ok and "time limit of 0.05 s" in r.message
+        assert r.u is None and r.box is None and r.controls is None and r.pred_boxes is None
+    assert make_guard(p).time_limit is None and SafetyGuard(p["model"], p["X"], p["U"], p["eps_x"],
+                                                            p["eps_u"]).time_limit == DEFAULT_TIME_LIMIT == 10.0
 
 
 # -- bad input -------------------------------------------------------------------------------------

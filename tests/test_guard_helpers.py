@@ -45,6 +45,7 @@ def random_problem(seed: int, n_x: int = 2, hidden=(4,), n_obs: int = 3):
 def make_guard(p, **kw):
     from rrtguard.control.guard import SafetyGuard
 
+    kw.setdefault("time_limit", None)  # the exactness tests compare optima: no default 10 s limit under load
     return SafetyGuard(p["model"], p["X"], p["U"], p["eps_x"], p["eps_u"], p["obstacles"], **kw)
 
 

@@ -30,10 +30,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..boxes import Box, as_vector
+from ..measurement import MeasuredSet
 from ..model import ReluMLP
 
 __all__ = ["certify_chain", "Certificate", "certify", "certify_arrays", "certify_box", "certify_horizon",
-           "stack_obstacles"]
+           "certify_measured", "stack_obstacles"]
 
 DEFAULT_MARGIN = 1e-9
 
@@ -79,13 +80,12 @@ def stack_obstacles(obstacles, n_x: int) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([o.lower for o in obs]), np.stack([o.upper for o in obs])
 
 
-def certify_arrays(model, state_box, control_box, ex, eu, obs_lo, obs_hi, yv, ey, uv, margin) -> Certificate:
-    """``certify`` on validated float64 vectors and stacked obstacles (the guard's fast path)."""
-    lo_x = np.maximum(state_box.lower, np.nextafter(yv - ey, -np.inf))
-    hi_x = np.minimum(state_box.upper, np.nextafter(yv + ey, np.inf))
-    if np.any(lo_x > hi_x):
-        return Certificate(False, None, "the measured box [y - eps_y, y + eps_y] does not meet X", float("nan"))
-    return certify_box(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_x, uv, margin)
+def certify_arrays(model, state_box, control_box, ex, eu, obs_lo, obs_hi, yv, ey, uv, margin,
+                   prior: Box | None = None) -> Certificate:
+    """``certify`` on validated float64 vectors and stacked obstacles (the guard's fast path); the state box
+    is the ``MeasuredSet`` of (y, eps_y, X, prior)."""
+    return certify_measured(model, state_box, control_box, ex, eu, obs_lo, obs_hi,
+                            MeasuredSet(yv, ey, state_box, prior, where="certify"), [uv], margin)[0]
 
 
 def certify_box(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_x, uv, margin) -> Certificate:
@@ -113,15 +113,23 @@ def certify_box(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_
     return Certificate(True, box, "", sep)
 
 
-def certify_horizon(model, state_box, control_box, ex, eu, obs_lo, obs_hi, yv, ey, controls, margin) -> list:
-    """Certificates of the predicted boxes B_1..B_N: B_1 from the measured box at controls[0] (as
-    ``certify_arrays``), B_{i+1} recomputed from the certified B_i at controls[i].  Stops at the first
-    failure (the last certificate of the list is then the failing one)."""
-    lo_x = np.maximum(state_box.lower, np.nextafter(yv - ey, -np.inf))
-    hi_x = np.minimum(state_box.upper, np.nextafter(yv + ey, np.inf))
-    if np.any(lo_x > hi_x):
-        return [Certificate(False, None, "the measured box [y - eps_y, y + eps_y] does not meet X", float("nan"))]
-    return certify_chain(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_x, controls, margin)
+def certify_horizon(model, state_box, control_box, ex, eu, obs_lo, obs_hi, yv, ey, controls, margin,
+                    prior: Box | None = None) -> list:
+    """``certify_measured`` from the ``MeasuredSet`` of (y, eps_y, X, prior)."""
+    return certify_measured(model, state_box, control_box, ex, eu, obs_lo, obs_hi,
+                            MeasuredSet(yv, ey, state_box, prior, where="certify"), controls, margin)
+
+
+def certify_measured(model, state_box, control_box, ex, eu, obs_lo, obs_hi, meas: MeasuredSet, controls,
+                     margin) -> list:
+    """Certificates of the predicted boxes B_1..B_N: B_1 from the input set ``meas`` (the measured box cap X
+    cap prior, eq. mip_input_x) at controls[0], B_{i+1} recomputed from the certified B_i at controls[i].
+    Stops at the first failure (the last certificate of the list is then the failing one); an empty input
+    set is one failing certificate with its reason."""
+    if meas.empty:
+        return [Certificate(False, None, meas.reason, float("nan"))]
+    return certify_chain(model, state_box, control_box, ex, eu, obs_lo, obs_hi, meas.lower, meas.upper, controls,
+                         margin)
 
 
 def certify_chain(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_x, controls, margin) -> list:

@@ -100,4 +100,7 @@ class CvxpyBackend:
         if st in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
             return SolveOutcome("infeasible", solver_ms=solver_ms, message="HiGHS (via cvxpy): the MILP is "
                                 "infeasible (no control keeps the certified box inside X and off every obstacle)")
+        if st == cp.USER_LIMIT:  # the only limit set is the time limit
+            return SolveOutcome("timeout", solver_ms=solver_ms, message=f"HiGHS (via cvxpy): time limit of "
+                                f"{self.time_limit:g} s reached")
         return SolveOutcome("error", solver_ms=solver_ms, message=f"cvxpy/HiGHS: status {st}")

@@ -25,8 +25,9 @@ import time
 import numpy as np
 
 from ..boxes import Box, as_vector
+from ..measurement import MeasuredSet
 from ..model import ReluMLP
-from .certificate import certify_chain, certify_horizon, stack_obstacles
+from .certificate import certify_measured, stack_obstacles
 from .formulation import ENCODINGS, MilpSpec, StageData, StepData, assemble
 from .layout_cache import LayoutCache
 from .reach import Reach
@@ -38,6 +39,9 @@ BACKENDS = ("highs", "cvxpy")
 _TOL = 1e-9          # HiGHS primal/MIP feasibility and integrality tolerance
 _MAX_LAYOUTS = 256   # compact layouts kept per guard (``layout_cache``)
 _NO_CAND = np.zeros(0, dtype=np.int64)
+#: seconds per HiGHS call unless the caller says otherwise (``time_limit=None``: no limit).  The guard runs in a
+#: control loop: an answer after 10 s is no answer, and one solve of a 4-512-512-2 net took 95 s without it
+DEFAULT_TIME_LIMIT = 10.0
 
 
 def _check_options(model, state_box, control_box, encoding, backend, time_limit, u_splits, horizon) -> None:
@@ -66,7 +70,8 @@ class SafetyGuard:
     (highspy directly, default) or ``cvxpy`` (a DPP problem built once, HiGHS underneath).
     margin: the solver margin (X shrunk, obstacles grown in the MILP); default from the tolerance
     argument in ``certificate``; cert_margin: the separation the certificate demands (default margin/100).
-    time_limit: seconds per HiGHS call (None: no limit); a timeout gives status "error".
+    time_limit: seconds per HiGHS call, default ``DEFAULT_TIME_LIMIT`` = 10 s (None: no limit); when it is hit
+    the step's status is "timeout" and no control is returned (HiGHS's incumbent is not applied).
     u_splits: cells per control dimension for the per-step pre-bounds of deeper nets (see ``reach``).
     horizon: N >= 1 decision controls u_k..u_{k+N-1} and predicted boxes B_1..B_N, each inside X and off
     every obstacle; N = 1 is eq. (mip) exactly.  The objective of ``solve`` sums the weighted worst-case
@@ -78,7 +83,8 @@ class SafetyGuard:
     """
 
     def __init__(self, model: ReluMLP, state_box: Box, control_box: Box, eps_x, eps_u, obstacles=(),
-                 encoding: str = "fast", weights=None, *, backend: str = "highs", time_limit: float | None = None,
+                 encoding: str = "fast", weights=None, *, backend: str = "highs",
+                 time_limit: float | None = DEFAULT_TIME_LIMIT,
                  margin: float | None = None, cert_margin: float | None = None, prefilter: bool = True,
                  n_slots: int | None = None, u_splits: int = 8, horizon: int = 1, u_weights=None):
         t0 = time.perf_counter()
@@ -86,6 +92,10 @@ class SafetyGuard:
         self.model, self.state_box, self.control_box = model, state_box, control_box
         self.n_x, self.n_u, self.horizon = state_box.dim, control_box.dim, int(horizon)
         self.eps_x = as_vector(eps_x, "SafetyGuard: eps_x", self.n_x, nonneg=True)
+        if np.any(2 * self.eps_x >= state_box.width):  # every certified box is 2 eps_x wide and lies in X
+            j = int(np.argmax(2 * self.eps_x >= state_box.width))
+            raise ValueError(f"SafetyGuard: eps_x[{j}] = {self.eps_x[j]:g} is at least half the width of X in "
+                             f"dimension {j} ({state_box.width[j]:g}): no certified box could fit in X")
         self.eps_u = as_vector(eps_u, "SafetyGuard: eps_u", self.n_u, nonneg=True)
         self.weights = (np.ones(self.n_x) if weights is None else
                         as_vector(weights, "SafetyGuard: weights", self.n_x, nonneg=True))
@@ -185,7 +195,7 @@ class SafetyGuard:
         obs_lo[:k] = self._og_lo[cand]
         obs_hi[:k] = self._og_hi[cand]
         active[:k] = True
-        return StageData(x_ref=np.asarray(x_ref, float), pre=pre, big_lo=big_lo, big_hi=big_hi, obs_lo=obs_lo,
+        return StageData(x_ref=x_ref, pre=pre, big_lo=big_lo, big_hi=big_hi, obs_lo=obs_lo,
                          obs_hi=obs_hi, active=active, can_lo=obs_lo >= big_lo, can_hi=obs_hi <= big_hi)
 
     def _fail(self, status, msg, t0, n_bin=0, solver_ms=0.0, n_obs=0, milp_box=None, milp_obj=float("nan"),
@@ -196,16 +206,9 @@ class SafetyGuard:
                            solve_ms=total, overhead_ms=total - solver_ms, solver_ms=solver_ms, message=msg,
                            milp_objective=milp_obj, n_obstacles=n_obs, certificate=cert)
 
-    def _measured_box(self, yv, ey):
-        """[max(x_lo, y - eps_y), min(x_hi, y + eps_y)] rounded outward (eq. mip_input_x), or an error message."""
-        X = self.state_box
-        a0x = np.maximum(X.lower, np.nextafter(yv - ey, -np.inf))
-        b0x = np.minimum(X.upper, np.nextafter(yv + ey, np.inf))
-        if np.any(a0x > b0x):
-            j = int(np.argmax(a0x > b0x))
-            return None, (f"the measured box [y - eps_y, y + eps_y] misses X in dimension {j} "
-                          f"(y[{j}] = {yv[j]}, eps_y[{j}] = {ey[j]})")
-        return (a0x, b0x), ""
+    def _measure(self, y, eps_y, prior, where: str) -> MeasuredSet:
+        """The step's input set (``rrtguard.measurement``): the measured box cap X cap prior."""
+        return MeasuredSet(y, eps_y, self.state_box, prior, where=where)
 
     def _reach_stages(self, a0x, b0x):
         """Per stage i: (pre-bounds, R_i, candidate obstacles), R_{i+1} from (R_i cap X shrunk) x U; or an
@@ -231,6 +234,12 @@ class SafetyGuard:
         n_cand = max(s[3].size for s in stages)
         if self.backend_name == "cvxpy" and n_cand > self.n_slots:  # grow the fixed-size problem, rebuild once
             self._make_backend(max(2 * self.n_slots, n_cand))
+        # the MILP sees the references clipped into X and u_nom clipped into U: every feasible box lies in X,
+        # and for [l, h] inside X and r >= x_hi, max(|l - r|, |h - r|) = (r - x_hi) + max(|l - x_hi|, |h - x_hi|)
+        # (likewise |u - n| = (n - u_hi) + |u - u_hi| for u in U, n >= u_hi): a constant plus the distance to the
+        # clipped point, so the optimal controls are the same and a reference of 1e20 puts no 1e20 into the MILP
+        x_refs = self.state_box.clip_point(x_refs)
+        u_nom = None if u_nom is None else self.control_box.clip_point(u_nom)
         data = [self._stage_data(x_refs[i], cand, self.n_slots if self.backend_name == "cvxpy" else cand.size,
                                  pre, r_lo, r_hi)  # highspy takes a fresh model each step: no empty slots
                 for i, (pre, r_lo, r_hi, cand) in enumerate(stages)]
@@ -252,28 +261,36 @@ class SafetyGuard:
                 raise ValueError(f"guard.solve: x_ref must have shape ({self.n_x},) or ({self.horizon}, {self.n_x}) "
                                  f"with finite entries, got shape {a.shape}")
             return a
-        xr = as_vector(x_ref, "guard.solve: x_ref", self.n_x)
-        return np.broadcast_to(xr, (self.horizon, self.n_x))
+        return np.broadcast_to(as_vector(x_ref, "guard.solve: x_ref", self.n_x), (self.horizon, self.n_x))
 
-    def solve(self, y, eps_y, x_ref) -> GuardResult:
-        """One guard step; bad input raises ValueError, solver trouble gives status "error" (never raises).
+    def solve(self, y, eps_y, x_ref, prior: Box | None = None) -> GuardResult:
+        """One guard step; bad input raises ValueError, solver trouble gives status "error" and a hit time limit
+        "timeout" (never raises, never returns an uncertified control).
 
         x_ref: the reference of B_1, shape (n_x,) (then used for every predicted box) or one per box,
-        shape (horizon, n_x)."""
-        t0 = time.perf_counter()
-        yv = as_vector(y, "guard.solve: y (measurement)", self.n_x)
-        ey = as_vector(eps_y, "guard.solve: eps_y", self.n_x, nonneg=True)
-        return self._run(t0, yv, ey, self._x_refs(x_ref), None)
+        shape (horizon, n_x); finite, of any size: the MILP sees it clipped into X (the same optimal controls;
+        ``objective`` is still measured to the reference as given).
+        prior: a box known to hold the true state, intersected with the measured box
+        (``rrtguard.measurement.MeasuredSet``; an empty intersection gives "infeasible").
 
-    def filter(self, y, eps_y, u_nominal) -> GuardResult:
+        Every vector argument has exactly n entries (no scalar broadcasting; ``boxes.as_vector``)."""
+        t0 = time.perf_counter()
+        meas = self._measure(y, eps_y, prior, "guard.solve")
+        return self._run(t0, meas, self._x_refs(x_ref), None)
+
+    def filter(self, y, eps_y, u_nominal, prior: Box | None = None) -> GuardResult:
         """The certified control whose first entry u_k is closest to ``u_nominal`` (weighted l1, weights
         ``u_weights``), with the same certificate as ``solve``.  With a horizon N the later controls only
-        keep the predicted boxes feasible (no objective on them: any certified tail is accepted)."""
+        keep the predicted boxes feasible (no objective on them: any certified tail is accepted).
+
+        A finite ``u_nominal`` of any size is clipped into U before the MILP sees it (the l1 distance to a point
+        outside the box U is a constant plus the distance to its clip, so the optimal control is the same;
+        ``objective`` is still the distance to ``u_nominal`` as given); a non-finite one is a ValueError.
+        prior: as in ``solve``."""
         t0 = time.perf_counter()
-        yv = as_vector(y, "guard.filter: y (measurement)", self.n_x)
-        ey = as_vector(eps_y, "guard.filter: eps_y", self.n_x, nonneg=True)
+        meas = self._measure(y, eps_y, prior, "guard.filter")
         un = as_vector(u_nominal, "guard.filter: u_nominal", self.n_u)
-        return self._run(t0, yv, ey, np.zeros((self.horizon, self.n_x)), un)
+        return self._run(t0, meas, np.zeros((self.horizon, self.n_x)), un)
 
     def recertify(self, y, eps_y, controls, prior: Box | None = None) -> GuardResult:
         """Certify a given control sequence (1 to ``horizon`` controls) from this measurement: every predicted
@@ -281,26 +298,21 @@ class SafetyGuard:
         boxes when all pass, else "uncertified" naming the step.
 
         ``prior``: a box known to hold the true state (the last step's certified box B_1); the measured box is
-        intersected with it.  The shifted tail of the last plan then passes whenever interval propagation is
-        monotone in its input box (the new input box lies inside B_1, so each new box lies inside the
-        corresponding old one, which passed): a certified continuation for N - 1 steps after any solved step."""
+        intersected with it (``MeasuredSet``; a prior that is not a Box of the state's dimension is a
+        ValueError, one the measurement misses gives "uncertified").  The shifted tail of the last plan then
+        passes whenever interval propagation is monotone in its input box (the new input box lies inside B_1,
+        so each new box lies inside the corresponding old one, which passed): a certified continuation for
+        N - 1 steps after any solved step."""
         t0 = time.perf_counter()
-        yv = as_vector(y, "guard.recertify: y (measurement)", self.n_x)
-        ey = as_vector(eps_y, "guard.recertify: eps_y", self.n_x, nonneg=True)
+        meas = self._measure(y, eps_y, prior, "guard.recertify")
         U = np.atleast_2d(np.asarray(controls, dtype=np.float64))
         if U.ndim != 2 or U.shape[1] != self.n_u or not 1 <= len(U) <= self.horizon or not np.all(np.isfinite(U)):
             raise ValueError(f"guard.recertify: controls must be 1 to {self.horizon} finite rows of {self.n_u}, "
                              f"got shape {U.shape}")
         U = self.control_box.clip_point(U)
-        meas, msg = self._measured_box(yv, ey)
-        if meas is not None and prior is not None:
-            lo, hi = np.maximum(meas[0], prior.lower), np.minimum(meas[1], prior.upper)
-            meas = (lo, hi) if np.all(lo <= hi) else None
-            msg = "the measured box misses the prior box"
-        if meas is None:
-            return self._fail("uncertified", f"guard.recertify: {msg}", t0)
-        certs = certify_chain(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u, self.obs_lo,
-                              self.obs_hi, meas[0], meas[1], U, self.cert_margin)
+        if meas.empty:
+            return self._fail("uncertified", f"guard.recertify: {meas.reason}", t0)
+        certs = self._certify(meas, U)
         if not certs[-1].ok:
             return self._fail("uncertified", f"the given controls fail at step {len(certs)} of {len(U)}: "
                               f"{certs[-1].reason}", t0, cert=certs[-1])
@@ -310,18 +322,22 @@ class SafetyGuard:
                            overhead_ms=total, certificate=certs[0], controls=U, pred_boxes=boxes,
                            message="re-certified given controls")
 
+    def _certify(self, meas: MeasuredSet, controls) -> list:
+        """The certificates of B_1..B_N from the input set at ``controls`` (``certificate.certify_measured``)."""
+        return certify_measured(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u, self.obs_lo,
+                                self.obs_hi, meas, controls, self.cert_margin)
+
     def _solver_for(self, filtering: bool):
         if filtering and self._filter_backend is None:
             self._filter_backend = self._cvxpy_backend(self._filter_spec())
         return self._filter_backend if filtering else self._backend
 
-    def _run(self, t0, yv, ey, x_refs, u_nom) -> GuardResult:
-        meas, msg = self._measured_box(yv, ey)
-        if meas is None:
-            return self._fail("infeasible", msg, t0)
+    def _run(self, t0, meas: MeasuredSet, x_refs, u_nom) -> GuardResult:
+        if meas.empty:
+            return self._fail("infeasible", meas.reason, t0)
         n_obs = 0
         try:
-            step, n_obs, msg = self._build_step(*meas, x_refs, u_nom)
+            step, n_obs, msg = self._build_step(meas.lower, meas.upper, x_refs, u_nom)
             if step is None:
                 return self._fail("infeasible", msg, t0)
             spec = self._spec if u_nom is None else self._filter_spec()
@@ -335,15 +351,14 @@ class SafetyGuard:
         z = out.z
         if z is None or not np.all(np.isfinite(z)):
             return self._fail("error", "HiGHS returned a non-finite solution", t0, n_bin, out.solver_ms, n_obs)
-        return self._certified(t0, z, data, out, yv, ey, x_refs, u_nom, n_bin, n_obs)
+        return self._certified(t0, z, data, out, meas, x_refs, u_nom, n_bin, n_obs)
 
-    def _certified(self, t0, z, data, out, yv, ey, x_refs, u_nom, n_bin, n_obs) -> GuardResult:
+    def _certified(self, t0, z, data, out, meas, x_refs, u_nom, n_bin, n_obs) -> GuardResult:
         """The certificate on the MILP's controls (clipped into U); only passing controls are returned."""
         lo, hi = z[data.cols["x_lo"][0]], z[data.cols["x_hi"][0]]
         milp_box = Box(np.minimum(lo, hi), np.maximum(lo, hi))
         controls = self.control_box.clip_point(z[data.cols["u"]])
-        certs = certify_horizon(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u, self.obs_lo,
-                                self.obs_hi, yv, ey, controls, self.cert_margin)
+        certs = self._certify(meas, controls)
         bad = certs[-1]
         if not bad.ok:
             i = len(certs) - 1

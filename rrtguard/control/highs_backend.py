@@ -91,6 +91,7 @@ class HighsBackend:
         import highspy
 
         self._hp = highspy
+        self.time_limit = time_limit
         self.h = _new_highs(highspy)
         self.h.setOptionValue("output_flag", False)
         for k, v in highs_options(time_limit, tol).items():
@@ -137,4 +138,7 @@ class HighsBackend:
         if ms in self._infeasible or ms == self._maybe_inf:
             return SolveOutcome("infeasible", solver_ms=solver_ms, message="HiGHS: the MILP is infeasible "
                                 "(no control keeps the certified box inside X and off every obstacle)")
+        if ms == hp.HighsModelStatus.kTimeLimit:  # an incumbent, if any, is not proved optimal: not applied
+            return SolveOutcome("timeout", solver_ms=solver_ms, message=f"HiGHS: time limit of "
+                                f"{self.time_limit:g} s reached")
         return SolveOutcome("error", solver_ms=solver_ms, message=f"HiGHS: {h.modelStatusToString(ms)}")

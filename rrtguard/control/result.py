@@ -19,7 +19,8 @@ class GuardStatus(StrEnum):
     OPTIMAL = "optimal"          # a certified control
     INFEASIBLE = "infeasible"    # no admissible control keeps the box in X and off every obstacle
     UNCERTIFIED = "uncertified"  # the MILP's control failed the independent certificate
-    ERROR = "error"              # solver or modelling trouble (time limit, exception); see the message
+    TIMEOUT = "timeout"          # the solver's time limit was hit before it proved an optimum; no control
+    ERROR = "error"              # solver or modelling trouble (an exception, a rejected model); see the message
 
 
 @dataclass(frozen=True, kw_only=True)
