@@ -58,7 +58,6 @@ class MilpSpec:
     compact: bool = False        # substitute stable neurons out (layout then depends on the step: highspy only)
     fixed_pre: list | None = None  # ``paper``: the pre-bounds over X x U, [(L_i, H_i)] per hidden layer
     horizon: int = 1
-    stage_weights: np.ndarray | None = None  # (horizon,) factor on ``weights`` per predicted box
     u_weights: np.ndarray | None = None      # not None: the filter objective (distance of u_0 to u_nom)
 
     @property
@@ -399,9 +398,8 @@ def assemble(spec: MilpSpec, step: StepData) -> MilpData:
     t = _filter_block(B, spec, us[0]) if spec.u_weights is not None else None
     c = np.zeros(B.n)
     if t is None:
-        sw = np.ones(spec.horizon) if spec.stage_weights is None else spec.stage_weights
-        for i, lam in enumerate(lams):
-            c[lam] = spec.weights * sw[i] if spec.horizon > 1 else spec.weights
+        for lam in lams:
+            c[lam] = spec.weights
     else:
         c[t] = spec.u_weights
     return B.finish(c, {"u": np.stack(us), "x_lo": np.stack(xls), "x_hi": np.stack(xhs)})
