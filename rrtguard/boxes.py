@@ -10,7 +10,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["Box", "as_vector", "outward"]
+__all__ = ["Box", "as_vector", "outward", "check_eps_x"]
 
 
 def as_vector(value, name: str, n: int | None = None, *, nonneg: bool = False) -> np.ndarray:
@@ -39,6 +39,17 @@ def as_vector(value, name: str, n: int | None = None, *, nonneg: bool = False) -
     if nonneg and np.any(v < 0):
         raise ValueError(f"{name}: must be >= 0 element-wise, got {v.tolist()}")
     return v
+
+
+def check_eps_x(eps_x: np.ndarray, state_box: Box, name: str = "eps_x") -> None:
+    """A ValueError naming ``name`` unless eps_x[j] < width(X)[j] / 2 in every dimension: every certified box is
+    at least 2 eps_x wide (eq. mip_actual_reachable) and must lie inside X, so a larger eps_x could never
+    certify a control (a wrong input, not a guard failure)."""
+    bad = np.flatnonzero(2 * np.asarray(eps_x) >= state_box.width)
+    if bad.size:
+        j = int(bad[0])
+        raise ValueError(f"{name}[{j}] = {eps_x[j]:g} is at least half the width of X in dimension {j} "
+                         f"({state_box.width[j]:g}): no certified box (2 eps_x wide) could fit in X")
 
 
 def outward(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -55,6 +55,7 @@ def _stats(values, keys) -> dict | None:
 
 def _load_inputs(args):
     """Everything the user gave us, validated, before any output is written."""
+    from .boxes import check_eps_x
     from .io import load_model_with_extras, model_eps_x
     from .systems import load_scenario, make_platform
 
@@ -71,7 +72,10 @@ def _load_inputs(args):
             model.check_io(n_x, n_u, where=f"{args.model}")
             eps_x = model_eps_x(args.model, extras, scenario.state_box)
         overrides = {"time_limit": args.plan_time}
-        return make_platform(scenario, model, eps_x, planner=overrides, horizon=args.horizon)
+        platform = make_platform(scenario, model, eps_x, planner=overrides, horizon=args.horizon)
+        if platform.eps_x is not None:  # the map's or the model file's: bad input, not a guard failure later
+            check_eps_x(platform.eps_x, scenario.state_box, f"{args.map}: eps_x")
+        return platform
     except ValueError as exc:
         raise InputError(str(exc)) from None
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .boxes import Box, as_vector
+from .boxes import Box, as_vector, check_eps_x
 from .model import ReluMLP
 
 __all__ = ["load_model", "load_model_with_extras", "load_npz", "model_eps_x", "save_onnx", "SUFFIXES", "EXTRAS",
@@ -73,17 +73,11 @@ def _check_regular(path: Path) -> None:
 def model_eps_x(path, extras: dict, state_box: Box) -> np.ndarray | None:
     """The model file's eps_x (None when it has none), or a ValueError naming the file and the field.
 
-    Bound: eps_x[j] < width(X)[j] / 2.  Every certified box is at least 2 eps_x wide (eq. mip_actual_reachable)
-    and must lie inside X, so a larger eps_x could never certify a control: it is a wrong file, not a guard
-    failure."""
+    Bound: eps_x[j] < width(X)[j] / 2 (``boxes.check_eps_x``): a larger one could never certify a control."""
     if "eps_x" not in extras:
         return None
     eps = as_vector(extras["eps_x"], f"{path}: eps_x", state_box.dim, nonneg=True)
-    bad = np.flatnonzero(2 * eps >= state_box.width)
-    if bad.size:
-        j = int(bad[0])
-        raise ValueError(f"{path}: eps_x[{j}] = {eps[j]:g} is at least half the width of X in dimension {j} "
-                         f"({state_box.width[j]:g}): no certified box (2 eps_x wide) could fit in X")
+    check_eps_x(eps, state_box, f"{path}: eps_x")
     return eps
 
 

@@ -2,6 +2,7 @@
 starts with the file's path and names the field; nothing is allocated for absurd headers, nothing blocks on a FIFO."""
 import io
 import os
+import warnings
 import zipfile
 
 import numpy as np
@@ -66,7 +67,9 @@ def _renamed_npy(p):
 
 
 def _script(p):
-    torch.jit.save(torch.jit.script(_seq()), p)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # torch.jit's deprecation notice
+        torch.jit.save(torch.jit.script(_seq()), p)
     return p
 
 
@@ -205,3 +208,28 @@ def test_good_eps_x_and_round_trip(tmp_path):
     assert np.array_equal(model_eps_x(p, extras, X), [0.1, 1.9])
     assert model_eps_x(p, {}, X) is None
     assert isinstance(model, ReluMLP) and np.array_equal(model.layers[1][0], robot_net().layers[1][0])
+
+
+@pytest.mark.parametrize("case", ["728 TiB header", "W2 missing", "FIFO npz", "complex pt", "TorchScript",
+                                  "eps_x 1e300", "map eps_x 1e300"])
+def test_bad_model_files_on_the_command_line(case, tmp_path, capsys):
+    """Exit 2, one line naming the file, nothing written."""
+    from conftest import ROBOT_MAZE
+    from test_fuzz_inputs import assert_bad_input, run_cli
+
+    argv = ["plan-and-track", ROBOT_MAZE]
+    if case == "eps_x 1e300":
+        p = tmp_path / "m.npz"
+        robot_net().save(p, eps_x=[1e300, 0.05])
+    elif case == "map eps_x 1e300":
+        p = tmp_path / "map.toml"
+        p.write_text(ROBOT_MAZE.read_text().replace("eps_x = [0.05, 0.05]", "eps_x = [1e300, 0.05]"))
+        argv = ["plan-and-track", p]
+    else:
+        name, write, _ = CASES[case]
+        p = write(tmp_path / name)
+    if case != "map eps_x 1e300":
+        argv += ["--model", p]
+    rc, _, err = run_cli(argv + ["--out", tmp_path / "out"], capsys)
+    assert_bad_input(rc, err, str(p))
+    assert not (tmp_path / "out").exists()

@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from ..boxes import Box, as_vector
+from ..boxes import Box, as_vector, check_eps_x
 from ..measurement import MeasuredSet
 from ..model import ReluMLP
 from .certificate import certify_measured, stack_obstacles
@@ -92,10 +92,7 @@ class SafetyGuard:
         self.model, self.state_box, self.control_box = model, state_box, control_box
         self.n_x, self.n_u, self.horizon = state_box.dim, control_box.dim, int(horizon)
         self.eps_x = as_vector(eps_x, "SafetyGuard: eps_x", self.n_x, nonneg=True)
-        if np.any(2 * self.eps_x >= state_box.width):  # every certified box is 2 eps_x wide and lies in X
-            j = int(np.argmax(2 * self.eps_x >= state_box.width))
-            raise ValueError(f"SafetyGuard: eps_x[{j}] = {self.eps_x[j]:g} is at least half the width of X in "
-                             f"dimension {j} ({state_box.width[j]:g}): no certified box could fit in X")
+        check_eps_x(self.eps_x, state_box, "SafetyGuard: eps_x")
         self.eps_u = as_vector(eps_u, "SafetyGuard: eps_u", self.n_u, nonneg=True)
         self.weights = (np.ones(self.n_x) if weights is None else
                         as_vector(weights, "SafetyGuard: weights", self.n_x, nonneg=True))
