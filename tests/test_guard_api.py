@@ -198,3 +198,17 @@ def test_public_names():
     assert rrtguard.GuardResult is GuardResult and rrtguard.GuardStatus is GuardStatus
     assert {"GuardResult", "GuardStatus", "MeasuredSet"} <= set(rrtguard.__all__)
     assert GuardStatus("timeout") is GuardStatus.TIMEOUT
+
+
+def test_recertify_controls_and_time_limit_bad_input():
+    p = random_problem(1, 2, (4,), 2)
+    g = make_guard(p, horizon=2)
+    for bad in ("abc", [[1j, 0.0]], [["a", "b"]]):
+        with pytest.raises(ValueError, match="guard.recertify: controls must be 1 to 2 rows of 2 real numbers"):
+            g.recertify(p["y"], p["eps_y"], bad)
+    for bad in ([[np.nan, 0.0]], np.zeros((3, 2)), [[0.0, 0.0, 0.0]]):
+        with pytest.raises(ValueError, match="guard.recertify: controls must be 1 to 2 finite rows of 2"):
+            g.recertify(p["y"], p["eps_y"], bad)
+    for tl in (0, -1.0, "10", True, float("nan")):
+        with pytest.raises(ValueError, match="SafetyGuard: time_limit must be a positive number of seconds"):
+            make_guard(p, time_limit=tl)

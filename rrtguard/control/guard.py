@@ -55,7 +55,8 @@ def _check_options(model, state_box, control_box, encoding, backend, time_limit,
         raise ValueError(f"SafetyGuard: encoding must be one of {ENCODINGS}, got {encoding!r}")
     if backend not in BACKENDS:
         raise ValueError(f"SafetyGuard: backend must be one of {BACKENDS}, got {backend!r}")
-    if time_limit is not None and not (isinstance(time_limit, (int, float)) and time_limit > 0):
+    if time_limit is not None and (isinstance(time_limit, bool) or not (isinstance(time_limit, (int, float))
+                                                                          and time_limit > 0)):
         raise ValueError(f"SafetyGuard: time_limit must be a positive number of seconds, got {time_limit!r}")
     if not (isinstance(u_splits, int) and u_splits >= 1):
         raise ValueError(f"SafetyGuard: u_splits must be a positive integer, got {u_splits!r}")
@@ -302,7 +303,14 @@ class SafetyGuard:
         N - 1 steps after any solved step."""
         t0 = time.perf_counter()
         meas = self._measure(y, eps_y, prior, "guard.recertify")
-        U = np.atleast_2d(np.asarray(controls, dtype=np.float64))
+        try:
+            U = np.asarray(controls)
+            U = np.atleast_2d(U.astype(np.float64)) if U.dtype.kind in "fiu" else None
+        except (TypeError, ValueError):
+            U = None
+        if U is None:
+            raise ValueError(f"guard.recertify: controls must be 1 to {self.horizon} rows of {self.n_u} real numbers, "
+                             f"got {controls!r:.80}")
         if U.ndim != 2 or U.shape[1] != self.n_u or not 1 <= len(U) <= self.horizon or not np.all(np.isfinite(U)):
             raise ValueError(f"guard.recertify: controls must be 1 to {self.horizon} finite rows of {self.n_u}, "
                              f"got shape {U.shape}")
