@@ -212,3 +212,38 @@ def test_recertify_controls_and_time_limit_bad_input():
     for tl in (0, -1.0, "10", True, float("nan")):
         with pytest.raises(ValueError, match="SafetyGuard: time_limit must be a positive number of seconds"):
             make_guard(p, time_limit=tl)
+
+
+def test_the_loops_recheck_sees_the_box_the_guard_used():
+    """The shifted-tail fallback is certified from the measurement cap prior; the loop's own re-check must start
+    from that same set (not from the wider measurement alone, which would call a sound step a guard error)."""
+    from types import SimpleNamespace
+
+    from rrtguard.control.certificate import stack_obstacles
+    from rrtguard.model import robot_net
+    from rrtguard.tracking import TrackResult, _guarded_control
+
+    X, U = Box([0.0, 0.0], [10.0, 10.0]), Box([-0.25, -0.25], [0.25, 0.25])
+    wall = Box([5.6, 0.0], [6.0, 10.0])
+    g = SafetyGuard(robot_net(), X, U, [0.01, 0.01], [0.01, 0.01], [wall], horizon=2)
+    y, ey = np.array([5.0, 5.0]), np.array([0.5, 0.5])   # the measured box reaches x = 5.5: + 0.25 hits the wall
+    prior = Box([4.5, 4.5], [5.0, 5.5])                  # the last certified box: x <= 5.0
+    tail = np.array([[0.25, 0.0]])
+    assert g.recertify(y, ey, tail, prior).ok and not g.recertify(y, ey, tail).ok
+
+    class Stuck:   # the MILP finds nothing this step; the tail is re-certified by the real guard
+        horizon, cert_margin = 2, g.cert_margin
+
+        def solve(self, *a, **k):
+            return GuardResult(status=GuardStatus.INFEASIBLE, message="stub")
+
+        def recertify(self, *a, **k):
+            return g.recertify(*a, **k)
+
+    sc = SimpleNamespace(state_box=X, control_box=U)
+    platform = SimpleNamespace(scenario=sc, model=g.model, eps_x=g.eps_x, eps_u=g.eps_u)
+    meas = SimpleNamespace(y=y, eps_y=ey, info={})
+    res = TrackResult()
+    sol, failure = _guarded_control(platform, Stuck(), meas, np.array([[5.0, 5.0]]), res,
+                                    stack_obstacles([wall], 2), tail, prior)
+    assert failure is None and sol.ok and np.array_equal(sol.u, tail[0]) and res.fallback_steps == 1
