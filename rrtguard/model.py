@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ReluMLP", "LayerBounds", "interval_affine", "robot_net"]
+__all__ = ["ReluMLP", "LayerBounds", "interval_affine", "robot_net", "double_integrator_net"]
 
 _U = np.finfo(np.float64).eps / 2  # unit roundoff 2^-53
 
@@ -253,3 +253,21 @@ def robot_net() -> ReluMLP:
     W2 = np.hstack([-np.eye(2), -np.eye(2)])
     b2 = 100.0 * np.ones(2)
     return ReluMLP([(W1, b1), (W2, b2)], name="robot net")
+
+
+def double_integrator_net(dt: float = 0.1, v_max: float = 1.0, offset: float = 50.0) -> ReluMLP:
+    """A 1-D double integrator with real inertia, exactly, as a 3-2-2-2 ReLU net: x = (p, v), u = a,
+
+        v+ = clip(v + dt a, -v_max, v_max) = v_max - ReLU(2 v_max - ReLU(v + dt a + v_max)),   p+ = p + dt v+.
+
+    p passes through as ReLU(ReLU(p + offset)) - offset (stable while |p| < offset).  Written this way v+ is a
+    monotone chain in the one number v + dt a, so its interval bounds are exact (the form z - ReLU(z - v_max)
+    + ReLU(-z - v_max) would double the width of every interval at the speed limit)."""
+    c, vm = float(offset), float(v_max)
+    W1 = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, dt]])
+    b1 = np.array([c, vm])
+    W2 = np.array([[1.0, 0.0], [0.0, -1.0]])
+    b2 = np.array([0.0, 2 * vm])
+    W3 = np.array([[1.0, -dt], [0.0, -1.0]])
+    b3 = np.array([-c + dt * vm, vm])
+    return ReluMLP([(W1, b1), (W2, b2), (W3, b3)], name="double integrator net")

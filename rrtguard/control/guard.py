@@ -75,12 +75,15 @@ class SafetyGuard:
     term as in eq. (mip)).
     u_weights: per control dimension, the weights of ``filter``'s l1 distance to the nominal control
     (default 1).
+    invariant: an ``InvariantSet`` C for this model, X, U, eps_x, eps_u; every predicted box must then lie in C
+    (the boxes of X minus C join the obstacles, so the certificate checks it too).  At horizon 1 the guard is then
+    feasible from every state of C for every measurement within C's eps_y (README, "Safe for good").
     """
 
     def __init__(self, model: ReluMLP, state_box: Box, control_box: Box, eps_x, eps_u, obstacles=(),
                  encoding: str = "fast", weights=None, *, backend: str = "highs", time_limit: float | None = None,
                  margin: float | None = None, cert_margin: float | None = None, prefilter: bool = True,
-                 n_slots: int | None = None, u_splits: int = 8, horizon: int = 1, u_weights=None):
+                 n_slots: int | None = None, u_splits: int = 8, horizon: int = 1, u_weights=None, invariant=None):
         t0 = time.perf_counter()
         _check_options(model, state_box, control_box, encoding, backend, time_limit, u_splits, horizon)
         self.model, self.state_box, self.control_box = model, state_box, control_box
@@ -91,10 +94,17 @@ class SafetyGuard:
                         as_vector(weights, "SafetyGuard: weights", self.n_x, nonneg=True))
         self.u_weights = (np.ones(self.n_u) if u_weights is None else
                           as_vector(u_weights, "SafetyGuard: u_weights", self.n_u, nonneg=True))
+        self.invariant = invariant
+        if invariant is not None:  # every certified box must lie in C: X minus C as extra obstacles (``invariant``)
+            obstacles = list(obstacles) + invariant.guard_obstacles("SafetyGuard: invariant", model, state_box,
+                                                                    control_box, self.eps_x, self.eps_u)
         self.obstacles = list(obstacles)
         self.obs_lo, self.obs_hi = stack_obstacles(self.obstacles, self.n_x)
         self.encoding, self.backend_name, self.time_limit, self.prefilter = encoding, backend, time_limit, prefilter
         glob = self._set_margins(margin, cert_margin)
+        if invariant is not None and not self.solver_margin < invariant.separation:
+            raise ValueError(f"SafetyGuard: invariant: the set's witnesses keep separation {invariant.separation:g}, "
+                             f"not more than this guard's solver margin {self.solver_margin:g}")
         self._reach = Reach(model, control_box, self.eps_x, self.eps_u, self._og_lo, self._og_hi,
                             cells=encoding != "paper", u_splits=u_splits, prefilter=prefilter)
         n_obs = len(self.obstacles)
