@@ -9,8 +9,13 @@ measured state, ``state_of(obs)`` (default: the observation itself).  Needs ``gy
 
 ``info["rrtguard"]`` after each step: ``status`` (the guard's), ``u_nominal``, ``u_safe`` (the applied
 action), ``intervened`` (u_safe differs from u_nominal, or no certified control existed), ``box_lower`` /
-``box_upper`` (the certified box, None when there is none), ``ms`` (filter wall time) and ``fallback``
-(True when ``on_infeasible`` supplied the action).
+``box_upper`` (the certified box, None when there is none), ``ms`` (filter wall time), ``fallback``
+(True when ``on_infeasible`` supplied the action), ``controls`` (the certified plan u_k..u_{k+N-1} whose first
+entry is applied, None when there is none) and ``tail`` (True when that plan is the shifted tail of the last
+one).  Shifted tail: with a horizon N > 1, when the MILP finds no certified control the remaining controls of
+the last applied plan are re-certified from this measurement cut by the last certified box
+(``SafetyGuard.recertify``, as the closed loop does) and applied when they pass -- certified continuations
+for N - 1 steps after any solved step.
 """
 from __future__ import annotations
 
@@ -63,10 +68,11 @@ class SafetyFilterWrapper(gym.Wrapper):
         self.state_of = state_of or (lambda obs: obs)
         self._obs = None
         self.use_prior, self._prior = bool(use_prior), None
+        self._tail = None   # the remaining controls of the last applied plan (the shifted-tail fallback)
 
     def reset(self, **kw):
         obs, info = self.env.reset(**kw)
-        self._obs, self._prior = obs, None
+        self._obs, self._prior, self._tail = obs, None, None
         return obs, info
 
     def _eps(self, obs) -> np.ndarray:
@@ -92,6 +98,12 @@ class SafetyFilterWrapper(gym.Wrapper):
         t0 = time.perf_counter()
         y, ey = self._measurement(obs)
         res = self.guard.filter(y, ey, u_nom)
+        tail = False
+        if (not res.ok and str(res.status) in ("infeasible", "uncertified") and self._tail is not None
+                and len(self._tail) and hasattr(self.guard, "recertify")):
+            kept = self.guard.recertify(np.asarray(self.state_of(obs), dtype=np.float64), self._eps(obs),
+                                        self._tail, self._prior)
+            res, tail = (kept, True) if kept.ok else (res, False)
         ms = (time.perf_counter() - t0) * 1e3
         fallback = not res.ok
         if res.ok:
@@ -104,10 +116,12 @@ class SafetyFilterWrapper(gym.Wrapper):
             u = np.asarray(self.on_infeasible(obs, u_nom, res), dtype=np.float64)
         box = res.box
         self._prior = box if (self.use_prior and not fallback) else None
+        plan = getattr(res, "controls", None) if res.ok else None
+        self._tail = None if plan is None else np.asarray(plan)[1:]
         info = {"status": str(res.status), "u_nominal": u_nom, "u_safe": u, "fallback": fallback,
                 "intervened": bool(fallback or np.max(np.abs(u - u_nom), initial=0.0) > self.atol),
                 "box_lower": None if box is None else box.lower, "box_upper": None if box is None else box.upper,
-                "ms": ms}
+                "ms": ms, "controls": None if plan is None else np.asarray(plan), "tail": tail}
         return u, info
 
     def step(self, action):

@@ -122,3 +122,39 @@ def test_bad_arguments():
         SafetyFilterWrapper(WallEnv(), guard(1), EPS_Y, on_infeasible="ignore")
     with pytest.raises(ValueError, match="filter"):
         SafetyFilterWrapper(WallEnv(), object(), EPS_Y)
+
+
+class _Flaky:
+    """A real guard whose MILP is made to "fail" except on every fourth step (the tail fallback's test)."""
+
+    def __init__(self, g):
+        self.g, self.n = g, 0
+
+    def filter(self, y, eps_y, u_nominal):
+        import time
+
+        self.n += 1
+        return self.g.filter(y, eps_y, u_nominal) if self.n % 4 == 1 else self.g._fail("infeasible", "forced",
+                                                                                      time.perf_counter())
+
+    def recertify(self, *a, **kw):
+        return self.g.recertify(*a, **kw)
+
+
+def test_shifted_tail_when_the_milp_finds_nothing():
+    env = SafetyFilterWrapper(WallEnv(), _Flaky(guard(horizon=3)), EPS_Y, on_infeasible="nominal")
+    env.reset(seed=4)
+    push = np.array([5.0, 0.0])
+    _, _, _, _, info = env.step(push)
+    first = info["rrtguard"]
+    assert first["controls"].shape == (3, 2) and not first["tail"]
+    boxes_upper = [first["box_upper"]]
+    for i in (1, 2):   # the MILP "fails": the plan's remaining controls are re-certified and applied in order
+        _, _, _, _, info = env.step(push)
+        r = info["rrtguard"]
+        assert r["tail"] and not r["fallback"] and r["status"] == "optimal"
+        assert np.array_equal(r["u_safe"], first["controls"][i]) and len(r["controls"]) == 3 - i
+        boxes_upper.append(r["box_upper"])
+    _, _, _, _, info = env.step(push)   # the tail is used up: nothing certified is left
+    assert info["rrtguard"]["fallback"] and not info["rrtguard"]["tail"] and info["rrtguard"]["controls"] is None
+    assert all(b[0] < WALL.lower[0] for b in boxes_upper)
