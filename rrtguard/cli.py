@@ -73,7 +73,9 @@ def _load_inputs(args):
             if "eps_x" in extras:
                 eps_x = as_vector(extras["eps_x"], f"{args.model}: eps_x", n_x, nonneg=True)
         overrides = {"time_limit": args.plan_time}
-        return make_platform(scenario, model, eps_x, planner=overrides, horizon=args.horizon)
+        platform = make_platform(scenario, model, eps_x, planner=overrides, horizon=args.horizon)
+        platform.invariant  # noqa: B018 -- the map's [guard] invariant file is checked before anything is written
+        return platform
     except ValueError as exc:
         raise InputError(str(exc)) from None
 
@@ -196,7 +198,7 @@ def cmd_campaign(args) -> int:
     _check_plan_time(args)
     for m in args.maps:  # every map is checked before anything runs or is written
         try:
-            make_platform(load_scenario(m), planner={"time_limit": args.plan_time}, horizon=args.horizon)
+            _ = make_platform(load_scenario(m), planner={"time_limit": args.plan_time}, horizon=args.horizon).invariant
         except ValueError as exc:
             raise InputError(str(exc)) from None
     out = Path(args.out)
@@ -263,6 +265,46 @@ def cmd_train(args) -> int:
     print(f"rrtguard: wrote {out}: eps_x = {np.round(res.eps_x, 5).tolist()} "
           f"(empirical train max {np.round(res.eps_x_train, 5).tolist()}, "
           f"test max {np.round(res.eps_x_test, 5).tolist()})")
+    return EXIT_OK
+
+
+def cmd_invariant(args) -> int:
+    """Compute (or reuse, when the file's fingerprint matches) the map's control-invariant set."""
+    from .control.invariant import InvariantSet
+
+    args.plan_time, args.horizon = None, None
+    platform = _load_inputs(args)
+    sc = platform.scenario
+    if sc.eps_y is None:
+        raise InputError(f"{sc.path}: [uncertainty] eps_y: the invariant set needs a fixed measurement bound "
+                         f"(this {sc.system}'s sensor gives one per step)")
+    out = Path(args.out)
+    if not out.parent.exists():
+        raise InputError(f"--out {out}: folder {out.parent} does not exist")
+    n_x, n_u = sc.state_box.dim, sc.control_box.dim
+    cells = args.cells or {1: 256, 2: 128, 3: 28}.get(n_x, 12)
+    controls = args.controls or {1: 21, 2: 9}.get(n_u, 5)
+    inputs = (platform.model, sc.state_box, sc.control_box, platform.eps_x, platform.eps_u)
+    if out.exists():
+        try:
+            C = InvariantSet.load(out)
+            C.check_matches(str(out), *inputs, eps_y=sc.eps_y, obstacles=platform.guard_obstacles)
+            if C.mask.shape == (cells,) * n_x:
+                print(f"rrtguard: invariant: reused {out} (fingerprint matches): {C.n_cells} cells, volume "
+                      f"fraction {C.volume_fraction:.3f}, computed in {C.seconds:.1f} s")
+                return EXIT_OK
+        except ValueError:
+            pass  # another model, box or grid: computed again below
+    C = InvariantSet.compute(*inputs, sc.eps_y, platform.guard_obstacles, cells=cells, controls=controls,
+                             progress=not args.quiet)
+    C.save(out)
+    png = out.with_suffix(".png")
+    from .plotting import plot_invariant
+
+    plot_invariant(C, png, plane=platform.plane_dims, labels=platform.state_names,
+                   obstacles=platform.guard_obstacles)
+    print(f"rrtguard: invariant: {C.n_cells} cells of {C.mask.size}, volume fraction {C.volume_fraction:.3f} "
+          f"of X minus obstacles, {len(C.complement_boxes())} boxes outside, {C.seconds:.1f} s; wrote {out}, {png}")
     return EXIT_OK
 
 
@@ -349,6 +391,24 @@ def build_parser() -> argparse.ArgumentParser:
     ca.add_argument("--horizon", type=int, metavar="N",
                     help="the guard's horizon for every run (default: each map's [guard] horizon, else 1)")
     ca.set_defaults(func=cmd_campaign)
+
+    iv = sub.add_parser("invariant", help="compute the map's control-invariant safe set C (for [guard] invariant)",
+                        description="Grid X into cells and drop, until nothing changes, every cell from which no "
+                        "control of a grid certifies a next-state box inside the remaining cells (for every "
+                        "measurement within eps_y); every kept cell is re-checked by the float64 certificate. "
+                        "From every state of C the guard at horizon 1 then always finds a certified control whose "
+                        "box lies in C (README, 'Safe for good'). Writes FILE (.npz) and a plot FILE.png; an "
+                        "existing FILE computed for the same model, boxes, eps and obstacles is reused. Use it with "
+                        "the map key [guard] invariant = \"FILE\" (relative to the map).")
+    iv.add_argument("map", help="TOML map file (with [uncertainty] eps_y)")
+    iv.add_argument("--out", required=True, metavar="FILE", help="where to write the .npz set")
+    iv.add_argument("--model", metavar="FILE", help="network file replacing the system's default one (as for "
+                    "plan-and-track)")
+    iv.add_argument("--cells", type=int, metavar="N", help="cells per state dimension (default 128 in 2-D, 28 in "
+                    "3-D, 12 in 4-D)")
+    iv.add_argument("--controls", type=int, metavar="K", help="grid controls per control dimension (default 21 "
+                    "for one, 9 for two)")
+    iv.set_defaults(func=cmd_invariant)
     return p
 
 
@@ -358,7 +418,7 @@ def main(argv=None) -> int:
     if not getattr(args, "command", None):
         parser.print_help()
         return EXIT_BAD_INPUT
-    for name in ("max_steps", "samples", "epochs"):
+    for name in ("max_steps", "samples", "epochs", "cells", "controls"):
         if getattr(args, name, 1) is not None and getattr(args, name, 1) < 1:
             print(f"rrtguard: error: --{name.replace('_', '-')} must be >= 1", file=sys.stderr)
             return EXIT_BAD_INPUT

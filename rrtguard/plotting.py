@@ -11,7 +11,7 @@ import numpy as np
 
 __all__ = ["new_axes", "draw_obstacles", "draw_task", "draw_tree", "draw_path", "draw_bodies", "plot_plan",
            "plot_track",
-           "animate_track", "save"]
+           "animate_track", "save", "plot_invariant"]
 
 OBSTACLE_STYLE = {"facecolor": "#f4a261", "edgecolor": "#9c4f14", "linewidth": 0.8, "alpha": 0.9}
 
@@ -261,3 +261,39 @@ def animate_track(platform, plan, trace, path_gif, max_frames: int = 200, fps: i
     anim.save(path, writer=PillowWriter(fps=fps), dpi=80)
     _plt().close(fig)
     return path
+
+
+def plot_invariant(C, path_png, plane=(0, 1), labels=None, obstacles=(), trajectory=None) -> Path:
+    """The cells of an invariant set C in the plane ``plane``: one panel in 2-D; in more dimensions up to four
+    slices along the first other state dim (any further dims at their middle cell).  ``trajectory``: true
+    states (T, n_x) drawn on every panel (in higher dimensions all of them, projected)."""
+    plt = _plt()
+    a, b = int(plane[0]), int(plane[1])
+    others = [d for d in range(C.dim) if d not in (a, b)]
+    n_panels = 1 if not others else min(4, C.mask.shape[others[0]])
+    picks = ([None] if not others else
+             sorted({int(k) for k in np.linspace(0, C.mask.shape[others[0]] - 1, n_panels + 2)[1:-1]}))
+    fig, axes = plt.subplots(1, len(picks), figsize=(5.0 * len(picks), 4.2), squeeze=False)
+    names = list(labels) if labels else [f"x{i}" for i in range(C.dim)]
+    for ax, k in zip(axes[0], picks, strict=True):
+        idx = [slice(None)] * C.dim
+        title = f"C: {C.n_cells} cells, {100 * C.volume_fraction:.1f}% of the free volume"
+        for j, d in enumerate(others):
+            i = k if j == 0 else C.mask.shape[d] // 2
+            idx[d] = i
+            title += f"\n{names[d]} in [{C.edges[d][i]:.3g}, {C.edges[d][i + 1]:.3g}]" if j == 0 else ""
+        sl = C.mask[tuple(idx)]
+        sl = sl if a < b else sl.T
+        ax.pcolormesh(C.edges[a], C.edges[b], sl.T.astype(float), cmap="Greens", vmin=0, vmax=1.6, shading="flat")
+        for o in obstacles:
+            ax.add_patch(_rect(o.lower[[a, b]], o.upper[[a, b]], **{**OBSTACLE_STYLE, "alpha": 0.5}))
+        if trajectory is not None:
+            t = np.asarray(trajectory, dtype=np.float64)
+            ax.plot(t[:, a], t[:, b], ".-", color="#1d3557", markersize=2, linewidth=0.6, label="true state")
+            ax.legend(loc="upper right", fontsize=7)
+        ax.set_xlim(C.edges[a][0], C.edges[a][-1])
+        ax.set_ylim(C.edges[b][0], C.edges[b][-1])
+        ax.set_xlabel(names[a])
+        ax.set_ylabel(names[b])
+        ax.set_title(title, fontsize=9)
+    return save(fig, path_png)

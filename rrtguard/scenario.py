@@ -99,7 +99,7 @@ _TABLES = {  # top-level name -> (kind, allowed keys); kind "table", "array" (of
     "obstacles": ("array", {"lower", "upper"}),
     "beacons": ("array", {"position"}),
     "planner": ("table", set(PLANNER_KEYS)),
-    "guard": ("table", {"horizon"}),
+    "guard": ("table", {"horizon", "invariant"}),
     "model": ("table", {"file", "plane", "dynamics"}),
 }
 
@@ -330,7 +330,8 @@ def _task(ctx: _Ctx, doc: dict, xs: Box, plane_dims, obstacles, full_obstacles):
 
 
 def _options(ctx: _Ctx, doc: dict) -> tuple[dict, dict]:
-    """The optional [planner] settings (kinds from ``PlannerSettings``) and [guard] horizon (an integer >= 1)."""
+    """The optional [planner] settings (kinds from ``PlannerSettings``), [guard] horizon (an integer >= 1) and
+    [guard] invariant (a file name)."""
     planner = {}
     t = _table(ctx, doc, "planner", False)
     for k, v in (t or {}).items():
@@ -342,6 +343,11 @@ def _options(ctx: _Ctx, doc: dict) -> tuple[dict, dict]:
         if isinstance(h, bool) or not isinstance(h, int) or h < 1:
             raise ctx.err("[guard] horizon", f"must be an integer >= 1, got {_fmt(h)}")
         guard["horizon"] = int(h)
+    if t and "invariant" in t:  # a control-invariant set file (``rrtguard invariant``), relative to the map
+        f = t["invariant"]
+        if not isinstance(f, str) or not f:
+            raise ctx.err("[guard] invariant", f"expected a file name, got {_fmt(f)}")
+        guard["invariant"] = (ctx.path.parent if ctx.path.name != "<map>" else Path.cwd()) / f
     return planner, guard
 
 

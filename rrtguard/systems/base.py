@@ -97,6 +97,7 @@ class Platform:
         self.sensor = self.make_sensor()
         self.guard_obstacles: list[Box] = self.make_guard_obstacles()
         self.weights = self.objective_weights()
+        self._invariant = None
 
     def default_settings(self) -> PlannerSettings:
         """The planner's defaults for this system on this scenario (a map's [planner] table overrides them)."""
@@ -142,12 +143,30 @@ class Platform:
     def objective_weights(self) -> np.ndarray:
         return np.ones(self.scenario.state_box.dim)
 
+    @property
+    def invariant(self):
+        """The map's [guard] invariant set (``InvariantSet``), loaded and checked against this platform's model,
+        boxes, eps and obstacles on first use; None without one.  ValueError naming the file otherwise."""
+        path = self.scenario.guard.get("invariant")
+        if path is None or self._invariant is not None:
+            return self._invariant
+        from ..control.invariant import InvariantSet
+
+        C = InvariantSet.load(path)
+        sc = self.scenario
+        C.check_matches(f"{path}", self.model, sc.state_box, sc.control_box, self.eps_x, self.eps_u,
+                        eps_y=sc.eps_y if sc.eps_y is not None else C.eps_y, obstacles=self.guard_obstacles)
+        self._invariant = C
+        return C
+
     def make_guard(self, **kw):
-        """The ``SafetyGuard`` for this platform (keyword options pass through: encoding, backend, horizon, ...)."""
+        """The ``SafetyGuard`` for this platform (keyword options pass through: encoding, backend, horizon, ...);
+        with the map's [guard] invariant every certified box must lie in that set."""
         from ..control.guard import SafetyGuard
 
         sc = self.scenario
         kw.setdefault("horizon", self.horizon)
+        kw.setdefault("invariant", self.invariant)
         return SafetyGuard(self.model, state_box=sc.state_box, control_box=sc.control_box, eps_x=self.eps_x,
                            eps_u=self.eps_u, obstacles=self.guard_obstacles, encoding=kw.pop("encoding", self.encoding),
                            weights=self.weights, **kw)
@@ -162,8 +181,10 @@ class Platform:
         from ..planning.rrt import plan
 
         settings = self.planner_settings.resolve(**overrides)
-        return plan(self.scenario, self.model, settings, seed=seed, progress=progress,
-                    state_filter=self.planner_filter() if settings.body else None)
+        filt, C = self.planner_filter() if settings.body else None, self.invariant
+        if C is not None:  # tree nodes inside the invariant set: the guard can hold every one of them
+            filt = C.contains if filt is None else (lambda x, f=filt: np.asarray(f(x), bool) & C.contains(x))
+        return plan(self.scenario, self.model, settings, seed=seed, progress=progress, state_filter=filt)
 
     # -- the real robot's geometry ------------------------------------------------------------------
     def plane_point(self, x) -> np.ndarray:
