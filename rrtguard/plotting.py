@@ -266,7 +266,7 @@ def animate_track(platform, plan, trace, path_gif, max_frames: int = 200, fps: i
 def plot_invariant(C, path_png, plane=(0, 1), labels=None, obstacles=(), trajectory=None) -> Path:
     """The cells of an invariant set C in the plane ``plane``: one panel in 2-D; in more dimensions up to four
     slices along the first other state dim (any further dims at their middle cell).  ``trajectory``: true
-    states (T, n_x) drawn on every panel (in higher dimensions all of them, projected)."""
+    states (T, n_x), or a list of such runs, drawn on every panel (in higher dimensions all of them, projected)."""
     plt = _plt()
     a, b = int(plane[0]), int(plane[1])
     others = [d for d in range(C.dim) if d not in (a, b)]
@@ -288,8 +288,11 @@ def plot_invariant(C, path_png, plane=(0, 1), labels=None, obstacles=(), traject
         for o in obstacles:
             ax.add_patch(_rect(o.lower[[a, b]], o.upper[[a, b]], **{**OBSTACLE_STYLE, "alpha": 0.5}))
         if trajectory is not None:
-            t = np.asarray(trajectory, dtype=np.float64)
-            ax.plot(t[:, a], t[:, b], ".-", color="#1d3557", markersize=2, linewidth=0.6, label="true state")
+            runs = [trajectory] if isinstance(trajectory, np.ndarray) else list(trajectory)
+            for i, t in enumerate(runs):
+                t = np.asarray(t, dtype=np.float64)
+                ax.plot(t[:, a], t[:, b], ".-", color="#1d3557", markersize=2, linewidth=0.6,
+                        label="true state" if i == 0 else None)
             ax.legend(loc="upper right", fontsize=7)
         ax.set_xlim(C.edges[a][0], C.edges[a][-1])
         ax.set_ylim(C.edges[b][0], C.edges[b][-1])
