@@ -33,6 +33,11 @@ def guard(C) -> SafetyGuard:
     return SafetyGuard(NET, X, U, EPS_X, EPS_U, [POST], invariant=C)
 
 
+@pytest.fixture(scope="module")
+def guard3(C) -> SafetyGuard:
+    return SafetyGuard(NET, X, U, EPS_X, EPS_U, [POST], invariant=C, horizon=3)
+
+
 def true_step(x, u, rng):
     u_app = U.clip_point(u + rng.uniform(-EPS_U, EPS_U))
     return NET.step(x, u_app) + rng.uniform(-EPS_X, EPS_X)
@@ -74,8 +79,12 @@ def test_every_cell_passes_the_float64_certificate_and_a_broken_set_fails(C):
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(cell=st.integers(0, 10**6), frac=st.tuples(st.floats(0, 1), st.floats(0, 1)),
        wy=st.tuples(st.floats(-1, 1), st.floats(-1, 1)), u_nom=st.floats(-1, 1), prior=st.booleans(),
-       seed=st.integers(0, 2**31 - 1))
-def test_from_every_state_of_C_the_guard_keeps_the_next_state_in_C(C, guard, cell, frac, wy, u_nom, prior, seed):
+       seed=st.integers(0, 2**31 - 1), horizon=st.sampled_from([1, 1, 3]))
+def test_from_every_state_of_C_the_guard_keeps_the_next_state_in_C(C, guard, guard3, cell, frac, wy, u_nom, prior,
+                                                                    seed, horizon):
+    """At horizon 1 by the theorem; at horizon 3 every predicted box must lie in C, and when no such plan exists the
+    guard falls back on its horizon-1 problem with C."""
+    g = guard if horizon == 1 else guard3
     lo, hi = _cells(C)
     ks = np.flatnonzero(C.mask.reshape(-1))
     k = ks[cell % ks.size]
@@ -89,8 +98,9 @@ def test_from_every_state_of_C_the_guard_keeps_the_next_state_in_C(C, guard, cel
             p_hi = x + rng.uniform(0, 2 * EPS_Y)
             m_lo, m_hi = np.maximum(y - ey, p_lo), np.minimum(y + ey, p_hi)
             y, ey = (m_lo + m_hi) / 2, np.nextafter((m_hi - m_lo) / 2, np.inf) + 2 * np.spacing(np.abs(y))
-        res = guard.filter(y, ey, [u_nom])
+        res = g.filter(y, ey, [u_nom])
         assert res.ok, res.message
+        assert all(C.contains(b.lower) and C.contains(b.upper) for b in res.pred_boxes)
         nxt = np.array([true_step(x, res.u, rng) for _ in range(8)])
         assert np.all(C.contains(nxt))
         assert np.all(res.box.contains(nxt))

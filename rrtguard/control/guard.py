@@ -86,6 +86,10 @@ class SafetyGuard:
                  n_slots: int | None = None, u_splits: int = 8, horizon: int = 1, u_weights=None, invariant=None):
         t0 = time.perf_counter()
         _check_options(model, state_box, control_box, encoding, backend, time_limit, u_splits, horizon)
+        self._one_step = None  # with an invariant set and N > 1: the horizon-1 guard it falls back on (``_in_c``)
+        self._one_step_args = ((model, state_box, control_box, eps_x, eps_u, list(obstacles), encoding, weights),
+                               dict(backend=backend, time_limit=time_limit, margin=margin, cert_margin=cert_margin,
+                                    prefilter=prefilter, u_splits=u_splits, u_weights=u_weights, invariant=invariant))
         self.model, self.state_box, self.control_box = model, state_box, control_box
         self.n_x, self.n_u, self.horizon = state_box.dim, control_box.dim, int(horizon)
         self.eps_x = as_vector(eps_x, "SafetyGuard: eps_x", self.n_x, nonneg=True)
@@ -273,7 +277,8 @@ class SafetyGuard:
         t0 = time.perf_counter()
         yv = as_vector(y, "guard.solve: y (measurement)", self.n_x)
         ey = as_vector(eps_y, "guard.solve: eps_y", self.n_x, nonneg=True)
-        return self._run(t0, yv, ey, self._x_refs(x_ref), None)
+        x_refs = self._x_refs(x_ref)
+        return self._in_c(self._run(t0, yv, ey, x_refs, None), "solve", yv, ey, x_refs[0])
 
     def filter(self, y, eps_y, u_nominal) -> GuardResult:
         """The certified control whose first entry u_k is closest to ``u_nominal`` (weighted l1, weights
@@ -283,7 +288,18 @@ class SafetyGuard:
         yv = as_vector(y, "guard.filter: y (measurement)", self.n_x)
         ey = as_vector(eps_y, "guard.filter: eps_y", self.n_x, nonneg=True)
         un = as_vector(u_nominal, "guard.filter: u_nominal", self.n_u)
-        return self._run(t0, yv, ey, np.zeros((self.horizon, self.n_x)), un)
+        return self._in_c(self._run(t0, yv, ey, np.zeros((self.horizon, self.n_x)), un), "filter", yv, ey, un)
+
+    def _in_c(self, res: GuardResult, method: str, *args) -> GuardResult:
+        """With an invariant set C and N > 1: when no N-step plan stays in C, the horizon-1 guard with C, which is
+        feasible from every state of C (README, "Safe for good"); its result (one control) is returned."""
+        if res.ok or self.invariant is None or self.horizon == 1 or res.status == GuardStatus.ERROR:
+            return res
+        if self._one_step is None:
+            a, kw = self._one_step_args
+            self._one_step = SafetyGuard(*a, **kw, horizon=1)
+        one = getattr(self._one_step, method)(*args)
+        return one if one.ok else res
 
     def recertify(self, y, eps_y, controls, prior: Box | None = None) -> GuardResult:
         """Certify a given control sequence (1 to ``horizon`` controls) from this measurement: every predicted
