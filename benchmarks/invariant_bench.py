@@ -17,7 +17,10 @@ Per guard (none; horizon 1 and 3 without C; horizon 1 and 3 with C), side by sid
 seeds): steps with the true state outside X or in an obstacle, steps outside C, infeasible steps, and the
 filter's ms median / p90.
 
-Usage: python benchmarks/invariant_bench.py [--systems pendulum,di,robot] [--episodes 10] [--steps 200]
+``speed``: guard.filter ms with and without C, horizons 1 and 3, on the same inputs (states sampled in C).
+
+Usage: python benchmarks/invariant_bench.py [--systems pendulum,di,robot,speed] [--episodes 10] [--steps 200]
+                                           [--speed-steps 300]
 """
 from __future__ import annotations
 
@@ -181,14 +184,55 @@ def robot(args):
         print(_row(label, n_unsafe, n_out_c, "-" if guard is None else n_inf, ms, n))
 
 
+def speed(args):
+    """Guard ms with and without C on the same inputs: states sampled in C, measurements within eps_y, random
+    nominal controls (the adversarial rows above time different states: without C most steps there fail fast)."""
+    import pendulum_gym as pg
+
+    from rrtguard.model import double_integrator_net
+    from rrtguard.systems import load_scenario, make_platform
+
+    model, eps_x = pg.load_model()
+    cases = [("pendulum", model, pg.X, pg.U, eps_x, pg.EPS_U, pg.EPS_Y, [], pg.invariant_set(model, eps_x))]
+    net, X, U = double_integrator_net(), Box([0.0, -1.2], [4.0, 1.2]), Box([-1.0], [1.0])
+    ex, eu, ey = np.array([0.002, 0.002]), np.array([0.02]), np.array([0.005, 0.01])
+    cases.append(("double integrator", net, X, U, ex, eu, ey, [],
+                  InvariantSet.compute(net, X, U, ex, eu, ey, cells=(160, 96), controls=11, progress=False)))
+    p = make_platform(load_scenario(ROOT / "maps" / "robot_maze.toml"))
+    sc = p.scenario
+    cases.append(("robot", p.model, sc.state_box, sc.control_box, p.eps_x, p.eps_u, sc.eps_y, p.guard_obstacles,
+                  InvariantSet.compute(p.model, sc.state_box, sc.control_box, p.eps_x, p.eps_u, sc.eps_y,
+                                       p.guard_obstacles, cells=128, controls=9, progress=False)))
+    print(f"guard.filter ms on the same {args.speed_steps} inputs (states in C), median / p90 (infeasible)")
+    print("| system | horizon 1 | horizon 1 + C | horizon 3 | horizon 3 + C | boxes of X minus C |\n"
+          "|---|---|---|---|---|---|")
+    for name, m, X, U, ex, eu, ey, obs, C in cases:
+        rng = np.random.default_rng(0)
+        pts = X.sample(rng, 20 * args.speed_steps)
+        pts = pts[C.contains(pts)][:args.speed_steps]
+        ys = pts + rng.uniform(-ey, ey, pts.shape)
+        us = U.sample(rng, len(pts))
+        cells = []
+        for h, inv in ((1, None), (1, C), (3, None), (3, C)):
+            g = SafetyGuard(m, X, U, ex, eu, obs, horizon=h, invariant=inv)
+            ms, bad = [], 0
+            for y, u in zip(ys, us, strict=True):
+                t0 = time.perf_counter()
+                bad += not g.filter(y, ey, u).ok
+                ms.append((time.perf_counter() - t0) * 1e3)
+            cells.append(f"{np.median(ms):.2f} / {np.percentile(ms, 90):.2f} ({bad})")
+        print(f"| {name} | {' | '.join(cells)} | {len(C.complement_boxes())} |")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--systems", default="pendulum,di,robot")
+    ap.add_argument("--systems", default="pendulum,di,robot,speed")
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--speed-steps", type=int, default=300)
     args = ap.parse_args(argv)
     for s in args.systems.split(","):
-        {"pendulum": pendulum, "di": di, "robot": robot}[s.strip()](args)
+        {"pendulum": pendulum, "di": di, "robot": robot, "speed": speed}[s.strip()](args)
         print()
 
 
