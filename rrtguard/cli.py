@@ -53,8 +53,9 @@ def _stats(values, keys) -> dict | None:
     return {k: float(f[k](v)) for k in keys}
 
 
-def _load_inputs(args):
-    """Everything the user gave us, validated, before any output is written."""
+def _load_inputs(args, invariant: bool = True):
+    """Everything the user gave us, validated, before any output is written (with the map's [guard] invariant
+    file unless ``invariant`` is False)."""
     from .boxes import as_vector
     from .io import load_model_with_extras
     from .systems import load_scenario, make_platform
@@ -74,7 +75,8 @@ def _load_inputs(args):
                 eps_x = as_vector(extras["eps_x"], f"{args.model}: eps_x", n_x, nonneg=True)
         overrides = {"time_limit": args.plan_time}
         platform = make_platform(scenario, model, eps_x, planner=overrides, horizon=args.horizon)
-        platform.invariant  # noqa: B018 -- the map's [guard] invariant file is checked before anything is written
+        if invariant:
+            platform.invariant  # noqa: B018 -- the map's [guard] invariant file is checked before anything is written
         return platform
     except ValueError as exc:
         raise InputError(str(exc)) from None
@@ -273,7 +275,7 @@ def cmd_invariant(args) -> int:
     from .control.invariant import InvariantSet
 
     args.plan_time, args.horizon = None, None
-    platform = _load_inputs(args)
+    platform = _load_inputs(args, invariant=False)  # the map may already name the file this command makes
     sc = platform.scenario
     if sc.eps_y is None:
         raise InputError(f"{sc.path}: [uncertainty] eps_y: the invariant set needs a fixed measurement bound "

@@ -200,3 +200,7 @@ def test_bad_input_is_a_value_error():
         InvariantSet.compute(NET, X, U, EPS_X, EPS_U, EPS_Y, cells=0, progress=False)
     with pytest.raises(ValueError, match="model"):
         InvariantSet.compute(NET, Box([0.0], [1.0]), U, [0.0], EPS_U, [0.0], progress=False)
+    with pytest.raises(ValueError, match="max_iter"):
+        InvariantSet.compute(NET, X, U, EPS_X, EPS_U, EPS_Y, max_iter=0, progress=False)
+    with pytest.raises(ValueError, match="invariant must be an InvariantSet"):
+        SafetyGuard(NET, X, U, EPS_X, EPS_U, invariant="c.npz")

@@ -24,7 +24,8 @@ def _map(tmp_path, name, invariant_line, text=None):
 
 def test_compute_reuse_and_track_inside_C(tmp_path):
     out = tmp_path / "c.npz"
-    code, stdout, stderr = run_cli("invariant", ROBOT_MAZE, "--out", out, "--cells", 110, "--controls", 5)
+    m = _map(tmp_path, "m.toml", 'invariant = "c.npz"')   # the map may name the file before it exists
+    code, stdout, stderr = run_cli("invariant", m, "--out", out, "--cells", 110, "--controls", 5)
     assert code == 0, stderr
     assert len(stdout.strip().splitlines()) == 1 and "cells" in stdout and "volume fraction" in stdout
     assert out.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
@@ -32,7 +33,6 @@ def test_compute_reuse_and_track_inside_C(tmp_path):
     assert 0.5 < C.volume_fraction < 1 and C.mask.shape == (110, 110)
     code, stdout, _ = run_cli("invariant", ROBOT_MAZE, "--out", out, "--cells", 110, "--controls", 5)
     assert code == 0 and "reused" in stdout
-    m = _map(tmp_path, "m.toml", 'invariant = "c.npz"')
     run = tmp_path / "run"
     code, stdout, stderr = run_cli("plan-and-track", m, "--out", run, "--seed", 1, "--disturbance", "corners")
     assert code == 0, stderr

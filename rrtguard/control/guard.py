@@ -100,6 +100,8 @@ class SafetyGuard:
                           as_vector(u_weights, "SafetyGuard: u_weights", self.n_u, nonneg=True))
         self.invariant = invariant
         if invariant is not None:  # every certified box must lie in C: X minus C as extra obstacles (``invariant``)
+            if not hasattr(invariant, "guard_obstacles"):
+                raise ValueError(f"SafetyGuard: invariant must be an InvariantSet, got {type(invariant).__name__}")
             obstacles = list(obstacles) + invariant.guard_obstacles("SafetyGuard: invariant", model, state_box,
                                                                     control_box, self.eps_x, self.eps_u)
         self.obstacles = list(obstacles)

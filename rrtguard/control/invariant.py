@@ -100,7 +100,8 @@ class InvariantSet:
         """The largest union of grid cells (``cells`` per state dim) that the recursion keeps, with witnesses
         from a grid of ``controls`` values per control dim (U's corners included).  ``separation``: the
         margin s demanded of every witness box, default twice the guard's default solver margin (a guard
-        whose solver margin is >= s refuses the set).  ValueError on bad input."""
+        whose solver margin is >= s refuses the set).  ``max_iter``: stop the recursion early (the result may
+        then fail ``verify``).  ValueError on bad input."""
         t0 = time.perf_counter()
         if not isinstance(model, ReluMLP):
             raise ValueError(f"InvariantSet.compute: model must be a ReluMLP, got {type(model).__name__}")
@@ -119,6 +120,8 @@ class InvariantSet:
             from .guard import SafetyGuard
 
             separation = 2 * SafetyGuard(model, state_box, control_box, ex, eu).solver_margin
+        if max_iter is not None and not (isinstance(max_iter, (int, np.integer)) and max_iter >= 1):
+            raise ValueError(f"InvariantSet.compute: max_iter must be a positive integer, got {max_iter!r}")
         if not (np.isfinite(separation) and separation >= 0):
             raise ValueError(f"InvariantSet.compute: separation must be finite and >= 0, got {separation}")
         fp = fingerprints(model, state_box, control_box, ex, eu, ey, obstacles)
