@@ -18,8 +18,7 @@ each iteration only counts, through an n-d prefix sum, the removed cells a box c
 is finite and only shrinks, so the recursion stops after at most (number of cells) iterations; at its fixed
 point every cell of C has a witness control.  ``verify`` then re-checks every cell at its witness with the
 float64 certificate itself (``certificate.certify_box``) against the obstacles and the merged boxes of
-X \\ C; cells that fail it (none so far: the grid test is conservative) are dropped and the recursion
-resumed, so a returned set always passes ``verify``.
+X \\ C; cells that fail it are dropped and the recursion resumed, so a returned set always passes ``verify``.
 
 Why it is enough (the theorem of the README).  Interval propagation is inclusion-monotone, so a measured
 box Y inside Y^(c) gives B_1(Y, u~) inside B_1(Y^(c), u~).  The guard's MILP computes that same interval
