@@ -11,8 +11,15 @@ measured state, ``state_of(obs)`` (default: the observation itself).  Needs ``gy
 action), ``intervened`` (u_safe differs from u_nominal, or no certified control existed), ``box_lower`` /
 ``box_upper`` (the certified box, None when there is none), ``ms`` (filter wall time), ``fallback``
 (True when ``on_infeasible`` supplied the action), ``source`` (``"guard"``, ``"nominal"`` or ``"callable"``:
-who chose the applied action), ``clipped`` (the "nominal" fallback clipped u_nominal into the action space)
-and ``in_action_space`` (False only when a user callable returned an action outside it: applied as given).
+who chose the applied action), ``clipped`` (the "nominal" fallback clipped u_nominal into the action space),
+``in_action_space`` (False only when a user callable returned an action outside it: applied as given),
+``controls`` (the certified plan u_k..u_{k+N-1} whose first entry is applied, None when there is none) and
+``tail`` (True when that plan is the shifted tail of the last one).
+
+Shifted tail: with a horizon N > 1, when the MILP finds no certified control the remaining controls of the last
+applied plan are re-certified from this measurement cut by the last certified box (``SafetyGuard.recertify``,
+as the closed loop does) and applied when they pass -- certified continuations for N - 1 steps after any solved
+step.
 
 The applied action is always inside the environment's action space, except when a user callable
 ``on_infeasible`` returns one outside it (then ``in_action_space`` is False): a certified control lies in the
@@ -82,10 +89,11 @@ class SafetyFilterWrapper(gym.Wrapper):
         self.state_of = state_of or (lambda obs: obs)
         self._obs = None
         self.use_prior, self._prior = bool(use_prior), None
+        self._tail = None   # the remaining controls of the last applied plan (the shifted-tail fallback)
 
     def reset(self, **kw):
         obs, info = self.env.reset(**kw)
-        self._obs, self._prior = obs, None
+        self._obs, self._prior, self._tail = obs, None, None
         return obs, info
 
     def _eps(self, obs) -> np.ndarray:
@@ -101,6 +109,11 @@ class SafetyFilterWrapper(gym.Wrapper):
         y, ey = np.asarray(self.state_of(obs), dtype=np.float64), self._eps(obs)
         prior = {"prior": self._prior} if self._prior is not None else {}
         res = self.guard.filter(y, ey, u_nom, **prior)
+        tail = False
+        if (not res.ok and str(res.status) in ("infeasible", "uncertified") and self._tail is not None
+                and len(self._tail) and hasattr(self.guard, "recertify")):
+            kept = self.guard.recertify(y, ey, self._tail, self._prior)
+            res, tail = (kept, True) if kept.ok else (res, False)
         ms = (time.perf_counter() - t0) * 1e3
         fallback, clipped = not res.ok, False
         if res.ok:
@@ -115,11 +128,13 @@ class SafetyFilterWrapper(gym.Wrapper):
         box = res.box
         self._prior = box if (self.use_prior and not fallback) else None
         inside = bool(u.shape == self._a_lo.shape and np.all(u >= self._a_lo) and np.all(u <= self._a_hi))
+        plan = getattr(res, "controls", None) if res.ok else None
+        self._tail = None if plan is None else np.asarray(plan)[1:]
         info = {"status": str(res.status), "u_nominal": u_nom, "u_safe": u, "fallback": fallback, "source": source,
                 "clipped": clipped, "in_action_space": inside,
                 "intervened": bool(fallback or np.max(np.abs(u - u_nom), initial=0.0) > self.atol),
                 "box_lower": None if box is None else box.lower, "box_upper": None if box is None else box.upper,
-                "ms": ms}
+                "ms": ms, "controls": None if plan is None else np.asarray(plan), "tail": tail}
         return u, info
 
     def step(self, action):

@@ -102,7 +102,7 @@ _TABLES = {  # top-level name -> (kind, allowed keys); kind "table", "array" (of
     "obstacles": ("array", {"lower", "upper"}),
     "beacons": ("array", {"position"}),
     "planner": ("table", set(PLANNER_KEYS)),
-    "guard": ("table", {"horizon"}),
+    "guard": ("table", {"horizon", "invariant"}),
     "model": ("table", {"file", "plane", "dynamics"}),
 }
 
@@ -349,7 +349,8 @@ def _task(ctx: _Ctx, doc: dict, xs: Box, plane_dims, obstacles, full_obstacles):
 
 
 def _options(ctx: _Ctx, doc: dict) -> tuple[dict, dict]:
-    """The optional [planner] settings (kinds from ``PlannerSettings``) and [guard] horizon (``rrtguard.limits``)."""
+    """The optional [planner] settings (kinds from ``PlannerSettings``), [guard] horizon (``rrtguard.limits``) and
+    [guard] invariant (a file name)."""
     planner = {}
     t = _table(ctx, doc, "planner", False)
     for k, v in (t or {}).items():
@@ -361,6 +362,11 @@ def _options(ctx: _Ctx, doc: dict) -> tuple[dict, dict]:
         if msg:
             raise ctx.err("[guard] horizon", msg)
         guard["horizon"] = int(t["horizon"])
+    if t and "invariant" in t:  # a control-invariant set file (``rrtguard invariant``), relative to the map
+        f = t["invariant"]
+        if not isinstance(f, str) or not f:
+            raise ctx.err("[guard] invariant", f"expected a file name, got {_fmt(f)}")
+        guard["invariant"] = (ctx.path.parent if ctx.path.name != "<map>" else Path.cwd()) / f
     return planner, guard
 
 

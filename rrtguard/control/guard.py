@@ -81,15 +81,22 @@ class SafetyGuard:
     term as in eq. (mip)).
     u_weights: per control dimension, the weights of ``filter``'s l1 distance to the nominal control
     (default 1).
+    invariant: an ``InvariantSet`` C for this model, X, U, eps_x, eps_u; every predicted box must then lie in C
+    (the boxes of X minus C join the obstacles, so the certificate checks it too).  At horizon 1 the guard is then
+    feasible from every state of C for every measurement within C's eps_y (README, "Safe for good").
     """
 
     def __init__(self, model: ReluMLP, state_box: Box, control_box: Box, eps_x, eps_u, obstacles=(),
                  encoding: str = "fast", weights=None, *, backend: str = "highs",
                  time_limit: float | None = DEFAULT_TIME_LIMIT,
                  margin: float | None = None, cert_margin: float | None = None, prefilter: bool = True,
-                 n_slots: int | None = None, u_splits: int = 8, horizon: int = 1, u_weights=None):
+                 n_slots: int | None = None, u_splits: int = 8, horizon: int = 1, u_weights=None, invariant=None):
         t0 = time.perf_counter()
         _check_options(model, state_box, control_box, encoding, backend, time_limit, u_splits, horizon)
+        self._one_step = None  # with an invariant set and N > 1: the horizon-1 guard it falls back on (``_in_c``)
+        self._one_step_args = ((model, state_box, control_box, eps_x, eps_u, list(obstacles), encoding, weights),
+                               dict(backend=backend, time_limit=time_limit, margin=margin, cert_margin=cert_margin,
+                                    prefilter=prefilter, u_splits=u_splits, u_weights=u_weights, invariant=invariant))
         self.model, self.state_box, self.control_box = model, state_box, control_box
         self.n_x, self.n_u, self.horizon = state_box.dim, control_box.dim, int(horizon)
         self.eps_x = as_vector(eps_x, "SafetyGuard: eps_x", self.n_x, nonneg=True)
@@ -99,10 +106,19 @@ class SafetyGuard:
                         as_vector(weights, "SafetyGuard: weights", self.n_x, nonneg=True))
         self.u_weights = (np.ones(self.n_u) if u_weights is None else
                           as_vector(u_weights, "SafetyGuard: u_weights", self.n_u, nonneg=True))
+        self.invariant = invariant
+        if invariant is not None:  # every certified box must lie in C: X minus C as extra obstacles (``invariant``)
+            if not hasattr(invariant, "guard_obstacles"):
+                raise ValueError(f"SafetyGuard: invariant must be an InvariantSet, got {type(invariant).__name__}")
+            obstacles = list(obstacles) + invariant.guard_obstacles("SafetyGuard: invariant", model, state_box,
+                                                                    control_box, self.eps_x, self.eps_u)
         self.obstacles = list(obstacles)
         self.obs_lo, self.obs_hi = stack_obstacles(self.obstacles, self.n_x)
         self.encoding, self.backend_name, self.time_limit, self.prefilter = encoding, backend, time_limit, prefilter
         glob = self._set_margins(margin, cert_margin)
+        if invariant is not None and not self.solver_margin < invariant.separation:
+            raise ValueError(f"SafetyGuard: invariant: the set's witnesses keep separation {invariant.separation:g}, "
+                             f"not more than this guard's solver margin {self.solver_margin:g}")
         self._reach = Reach(model, control_box, self.eps_x, self.eps_u, self._og_lo, self._og_hi,
                             cells=encoding != "paper", u_splits=u_splits, prefilter=prefilter)
         n_obs = len(self.obstacles)
@@ -274,7 +290,8 @@ class SafetyGuard:
         Every vector argument has exactly n entries (no scalar broadcasting; ``boxes.as_vector``)."""
         t0 = time.perf_counter()
         meas = self._measure(y, eps_y, prior, "guard.solve")
-        return self._run(t0, meas, self._x_refs(x_ref), None)
+        x_refs = self._x_refs(x_ref)
+        return self._in_c(self._run(t0, meas, x_refs, None), "solve", y, eps_y, x_refs[0], prior=prior)
 
     def filter(self, y, eps_y, u_nominal, prior: Box | None = None) -> GuardResult:
         """The certified control whose first entry u_k is closest to ``u_nominal`` (weighted l1, weights
@@ -288,7 +305,19 @@ class SafetyGuard:
         t0 = time.perf_counter()
         meas = self._measure(y, eps_y, prior, "guard.filter")
         un = as_vector(u_nominal, "guard.filter: u_nominal", self.n_u)
-        return self._run(t0, meas, np.zeros((self.horizon, self.n_x)), un)
+        return self._in_c(self._run(t0, meas, np.zeros((self.horizon, self.n_x)), un), "filter", y, eps_y, un,
+                          prior=prior)
+
+    def _in_c(self, res: GuardResult, method: str, *args, **kw) -> GuardResult:
+        """With an invariant set C and N > 1: when no N-step plan stays in C, the horizon-1 guard with C, which is
+        feasible from every state of C (README, "Safe for good"); its result (one control) is returned."""
+        if res.ok or self.invariant is None or self.horizon == 1 or res.status == GuardStatus.ERROR:
+            return res
+        if self._one_step is None:
+            a, kw1 = self._one_step_args
+            self._one_step = SafetyGuard(*a, **kw1, horizon=1)
+        one = getattr(self._one_step, method)(*args, **kw)
+        return one if one.ok else res
 
     def recertify(self, y, eps_y, controls, prior: Box | None = None) -> GuardResult:
         """Certify a given control sequence (1 to ``horizon`` controls) from this measurement: every predicted
