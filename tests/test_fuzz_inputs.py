@@ -215,7 +215,7 @@ def _bad_models(d):
         "bias length": (_npz(d / "bias.npz", W0=W0, b0=np.zeros(3), W1=W1, b1=b1), "b0 has 3 entries"),
         "nan weight": (_npz(d / "nan.npz", W0=np.where(np.eye(4) > 0, np.nan, 0.0), b0=b0, W1=W1, b1=b1), "NaN"),
         "inf bias": (_npz(d / "inf.npz", W0=W0, b0=np.full(4, np.inf), W1=W1, b1=b1), "infinite"),
-        "missing bias": (_npz(d / "nob.npz", W0=W0, b0=b0, W1=W1), "no matching b1"),
+        "missing bias": (_npz(d / "nob.npz", W0=W0, b0=b0, W1=W1), "missing array b1"),
         "no W0": (_npz(d / "now.npz", A=W0), "no array W0"),
         "vector W": (_npz(d / "vec.npz", W0=np.zeros(4), b0=np.zeros(1)), "must be a matrix"),
         "bad eps_x": (_npz(d / "eps.npz", W0=W0, b0=b0, W1=W1, b1=b1, eps_x=np.array([-1.0, 0.0])), "eps_x"),
