@@ -55,13 +55,13 @@ _PSEUDO_FS = ("/proc", "/sys", "/dev")   # kernel file systems: never a place fo
 def _check_out(value: str, flag: str = "--out", folder: bool = True) -> Path:
     """The output path of ``flag``, checked without writing anything: not empty, not under /proc, /sys or /dev,
     not an existing file (``folder``) or folder (a file output), its nearest existing ancestor a writable
-    folder.  (Creating it may still fail: ``_make_out`` turns that into bad input too.)"""
+    folder (/dev/shm, a tmpfs, is allowed).  Creating it may still fail: ``_make_out`` makes that bad input too."""
     if not value or not value.strip():
         raise InputError(f"{flag}: empty path (give a folder, e.g. {flag} runs/latest)")
     out = Path(value)
     full = Path(os.path.abspath(value))
     for fs in _PSEUDO_FS:
-        if full == Path(fs) or Path(fs) in full.parents:
+        if (full == Path(fs) or Path(fs) in full.parents) and Path("/dev/shm") not in (full, *full.parents):
             raise InputError(f"{flag} {value}: under {fs}, a kernel file system, not a place for results")
     if out.exists() and folder and not out.is_dir():
         raise InputError(f"{flag} {value}: exists and is not a folder")
