@@ -368,7 +368,7 @@ def cmd_invariant(args) -> int:
     png = out.with_suffix(".png")
     from .plotting import plot_invariant
 
-    plot_invariant(C, png, plane=platform.plane_dims, labels=platform.state_names,
+    plot_invariant(C, png, plane=platform.plane_dims, labels=getattr(platform, "state_names", None),
                    obstacles=platform.guard_obstacles)
     print(f"rrtguard: invariant: {C.n_cells} cells of {C.mask.size}, volume fraction {C.volume_fraction:.3f} "
           f"of X minus obstacles, {len(C.complement_boxes())} boxes outside, {C.seconds:.1f} s; wrote {out}, {png}")

@@ -130,12 +130,13 @@ class _Flaky:
     def __init__(self, g):
         self.g, self.n = g, 0
 
-    def filter(self, y, eps_y, u_nominal):
+    def filter(self, y, eps_y, u_nominal, prior=None):
         import time
 
         self.n += 1
-        return self.g.filter(y, eps_y, u_nominal) if self.n % 4 == 1 else self.g._fail("infeasible", "forced",
-                                                                                      time.perf_counter())
+        if self.n % 4 == 1:
+            return self.g.filter(y, eps_y, u_nominal, prior=prior)
+        return self.g._fail("infeasible", "forced", time.perf_counter())
 
     def recertify(self, *a, **kw):
         return self.g.recertify(*a, **kw)

@@ -66,5 +66,9 @@ def test_bad_invariant_files_one_line_exit_2(tmp_path):
     code, _, stderr = run_cli("plan-and-track", _map(tmp_path, "e.toml", 'invariant = "junk.npz"'), "--out",
                               tmp_path / "r4")
     assert code == 2 and "junk.npz: not a valid invariant file" in stderr
-    code, _, stderr = run_cli("invariant", ROBOT_MAZE, "--out", tmp_path / "no" / "c.npz")
-    assert code == 2 and "does not exist" in stderr
+    (tmp_path / "afile").write_text("x")
+    code, _, stderr = run_cli("invariant", ROBOT_MAZE, "--out", tmp_path / "afile" / "c.npz")   # under a file
+    assert code == 2 and "is a file, not a folder" in stderr and len(stderr.strip().splitlines()) == 1
+    # a missing folder is made, as plan-and-track's --out is
+    assert run_cli("invariant", ROBOT_MAZE, "--out", tmp_path / "new" / "c.npz", "--cells", 16, "--controls", 3)[0] == 0
+    assert (tmp_path / "new" / "c.npz").is_file()
