@@ -86,8 +86,9 @@ class SafetyGuard:
                  n_slots: int | None = None, u_splits: int = 8, horizon: int = 1, u_weights=None, invariant=None):
         t0 = time.perf_counter()
         _check_options(model, state_box, control_box, encoding, backend, time_limit, u_splits, horizon)
+        obstacles = list(obstacles)  # once: an iterator is read here, for this guard and its horizon-1 fallback
         self._one_step = None  # with an invariant set and N > 1: the horizon-1 guard it falls back on (``_in_c``)
-        self._one_step_args = ((model, state_box, control_box, eps_x, eps_u, list(obstacles), encoding, weights),
+        self._one_step_args = ((model, state_box, control_box, eps_x, eps_u, obstacles, encoding, weights),
                                dict(backend=backend, time_limit=time_limit, margin=margin, cert_margin=cert_margin,
                                     prefilter=prefilter, u_splits=u_splits, u_weights=u_weights, invariant=invariant))
         self.model, self.state_box, self.control_box = model, state_box, control_box
