@@ -29,7 +29,8 @@ from ..scenario import Scenario
 from .paths import dijkstra_path, edge_weights_l1, path_length_l1
 from .settings import PlannerSettings
 
-__all__ = ["PlanResult", "PlanningError", "SafeSet", "ReachTree", "plan", "control_grid", "boxes_filter"]
+__all__ = ["PlanResult", "PlanningError", "SafeSet", "ReachTree", "plan", "control_grid", "boxes_filter", "step_reach",
+           "metric_weights"]
 
 POS = [0, 1]  # the default plane: the position dimensions every distance is measured on (Scenario.plane)
 
@@ -169,6 +170,30 @@ def boxes_filter(boxes: list[Box], margin) -> Callable[[np.ndarray], np.ndarray]
         return ~np.any(np.all((P >= lo) & (P <= hi), axis=-1), axis=-1)
 
     return outside
+
+
+def step_reach(model: ReluMLP, state_box: Box, control_box: Box, n: int = 2048) -> np.ndarray:
+    """The largest change |f~(x, u)_d - x_d| of each state dimension d in one model step, sampled over X x U
+    (n seeded uniform samples plus U's corners at X's centre, so reproducible): what one step can change."""
+    rng = np.random.default_rng(0)
+    x, u = state_box.sample(rng, n), control_box.sample(rng, n)
+    corners = control_box.corners()
+    x = np.vstack([x, np.broadcast_to(state_box.center, (len(corners), state_box.dim))])
+    u = np.vstack([u, corners])
+    return np.max(np.abs(model.step(x, u) - x), axis=0)
+
+
+def metric_weights(reach: np.ndarray, plane) -> tuple[float, ...]:
+    """The full-state metric's weights in the tree's order (the plane's two, then the other states): 1 on the
+    plane, r_plane / r_d on another state d (r the ``step_reach``), so one step moves every dimension about as far
+    in the metric; a state no step changes gets weight 0."""
+    reach = np.asarray(reach, dtype=np.float64)
+    P = [int(plane[0]), int(plane[1])]
+    r_plane = float(np.max(reach[P]))
+    if not r_plane > 0:
+        raise ValueError("metric 'full': one model step never moves the plane position")
+    others = [d for d in range(reach.size) if d not in P]
+    return (1.0, 1.0) + tuple(r_plane / reach[d] if reach[d] > 0 else 0.0 for d in others)
 
 
 def control_grid(control_box: Box, n: int = 5) -> np.ndarray:
@@ -390,8 +415,11 @@ def plan(scenario: Scenario, model: ReluMLP, settings: PlannerSettings | None = 
     safe = SafeSet(scenario.state_box, obstacles, st.clearance, state_filter, plane=P)
     if np.any(safe.lower > safe.upper):
         raise PlanningError(f"clearance {st.clearance} leaves no room inside the state box {scenario.state_box}")
-    hw = float(st.heading_weight)
-    weights = (1.0, 1.0) + ((hw,) if n_x >= 3 and hw > 0 else ())
+    if st.metric == "full":
+        weights = metric_weights(step_reach(model, scenario.state_box, scenario.control_box), P)
+    else:
+        hw = float(st.heading_weight)
+        weights = (1.0, 1.0) + ((hw,) if n_x >= 3 and hw > 0 else ())
     goal_safe = SafeSet(scenario.state_box, obstacles, 0.0, state_filter, plane=P)
     tree = ReachTree(model, scenario.control_box, safe, goal_safe,
                      control_grid(scenario.control_box, st.grid), steer=st.steer, weights=weights, plane=P)

@@ -32,6 +32,9 @@ class PlannerSettings:
     goal_bias: float = _opt(0.05, "prob", "probability that a sample is the goal itself")
     extend: int = _opt(10, "count", "steps a sample may extend the tree toward it")
     heading_weight: float = _opt(0.0, "nonneg", "weight of the heading in the planner's l1 metric (m per rad)")
+    metric: str = _opt("plane", "choice:plane|full",
+                        "plane: l1 over the plane (plus heading_weight); full: l1 over every state dimension, each "
+                        "scaled by what one model step can change in it (for systems with inertia)")
     body: bool = _opt(False, "bool", "every tree node's whole body keeps the clearance from the obstacles")
     body_bins: int = _opt(36, "count", "heading bins of the body-grown obstacles (shared by planner and guard)")
     steer: str = _opt("grid", "choice:clip|grid", "clip: exact steering of x+ = x + u; grid: nearest grid control",

@@ -76,7 +76,8 @@ class CustomPlatform(Platform):
         side = float(np.min(sc.state_box.width[d]))
         eps = float(np.max((sc.eps_x + sc.eps_y)[d])) if sc.eps_x is not None and sc.eps_y is not None else 0.0
         return PlannerSettings(clearance=max(4 * eps, 0.01 * side), goal_tolerance=0.02 * side, steer="grid",
-                               time_limit=60.0, max_nodes=50_000, goal_bias=0.1, extend=10, heading_weight=0.0)
+                               time_limit=60.0, max_nodes=50_000, goal_bias=0.1, extend=10, heading_weight=0.0,
+                               metric="full")
 
     # -- the model -------------------------------------------------------------------------------
     def default_model(self):
