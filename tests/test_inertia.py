@@ -4,14 +4,18 @@ from __future__ import annotations
 import importlib.util
 
 import numpy as np
+import pytest
 from conftest import MAPS, ROOT
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rrtguard.boxes import Box
+from rrtguard.cli import main
 from rrtguard.model import ReluMLP
-from rrtguard.planning.rrt import metric_weights, step_reach
+from rrtguard.planning.rrt import metric_weights
+from rrtguard.step_scales import control_authority, step_reach
 from rrtguard.systems import load_scenario, make_platform
+from rrtguard.tracking import RunStatus, track
 
 DI = MAPS / "di_inertia.toml"
 
@@ -48,6 +52,7 @@ def test_step_reach_of_a_linear_net(seed):
     true_max = np.max(np.abs(np.stack([M @ np.r_[c] for c in Box(np.r_[X.lower, U.lower],
                                                                    np.r_[X.upper, U.upper]).corners()])), axis=0)
     assert np.all(r <= true_max + 1e-12) and np.all(r >= 0.5 * true_max)   # a sampled lower estimate
+    np.testing.assert_allclose(control_authority(net, X, U), np.abs(B) @ U.half_width, rtol=1e-12)
     w = metric_weights(r, (0, 1))
     assert w[:2] == (1.0, 1.0) and np.isclose(w[2], max(r[0], r[1]) / r[2])
 
@@ -74,3 +79,53 @@ def test_double_integrator_with_inertia_plans_in_budget():
     assert not any(o.contains(r.nodes[path[-1], :2]) for o in sc.obstacles)
     assert np.abs(r.nodes[path[-1], :2] - sc.goal).sum() <= st_.goal_tolerance
     assert np.allclose(r.nodes[0], sc.start) and np.all(r.nodes[0, 2:] == 0)   # from rest
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_reached_means_the_true_state_is_within_the_tolerance(seed):
+    # any certified box holding the true state: reached only when the true state is within goal_tolerance (l1,
+    # plane units) of the goal; a box that merely touches the tolerance region is not reached
+    p = make_platform(load_scenario(DI))
+    goal, tol = p.scenario.goal, p.policy.goal_tolerance
+    assert tol == p.planner_settings.goal_tolerance
+    rng = np.random.default_rng(seed)
+    x = np.r_[goal + rng.uniform(-2 * tol, 2 * tol, 2), rng.uniform(-1, 1, 2)]       # the true state
+    box = Box(x - rng.uniform(0, tol, 4), x + rng.uniform(0, tol, 4))
+    if p.goal_reached(box):
+        assert np.abs(x[:2] - goal).sum() <= tol
+    far = np.r_[goal + np.array([1.5 * tol, 0.0]), 0.0, 0.0]                         # stopped short by 0.5 tol
+    near_corner = Box(far - np.array([0.6 * tol, 0, 0, 0]), far + 0.01)              # touches the region only
+    assert near_corner.contains(far) and near_corner.project([0, 1]).distance_l1(goal) <= tol
+    assert not p.goal_reached(near_corner)
+    assert p.goal_reached(Box(np.r_[goal - 0.1 * tol, -1, -1], np.r_[goal + 0.1 * tol, 1, 1]))
+
+
+@pytest.mark.parametrize("tol", [0.1, 0.3])
+def test_goal_tolerance_sets_reached_and_the_true_final_state_obeys_it(tmp_path, tol):
+    text = (MAPS / "double_integrator.toml").read_text().replace('file  = "double_integrator.npz"',
+                                                                  f'file  = "{MAPS / "double_integrator.npz"}"')
+    m = tmp_path / "di.toml"
+    m.write_text(text + f"\n[planner]\ngoal_tolerance = {tol}\n")
+    p = make_platform(load_scenario(m))
+    assert p.policy.goal_tolerance == tol == p.planner_settings.goal_tolerance
+    r = p.plan(seed=1)
+    tr = track(p, r.reference, seed=1, max_steps=400, disturbance="corners")
+    assert tr.status == RunStatus.REACHED, tr.message
+    x_final = tr.records[-1].x_next
+    assert np.abs(np.asarray(x_final)[:2] - p.scenario.goal).sum() <= tol         # the true state, not the box
+    # one step earlier the run had not reached: the whole box was not yet within the tolerance
+    prev = tr.records[-2]
+    assert not p.goal_reached(Box(prev.box_lower, prev.box_upper))
+
+
+def test_a_goal_tolerance_no_certified_box_can_meet_is_bad_input(tmp_path, capsys):
+    text = (MAPS / "di_inertia.toml").read_text().replace('file  = "di_inertia.npz"',
+                                                          f'file  = "{MAPS / "di_inertia.npz"}"')
+    m = tmp_path / "di.toml"
+    m.write_text(text + "\n[planner]\ngoal_tolerance = 0.003\n")   # eps_x = 0.002 on each plane dim: 0.004
+    out = tmp_path / "out"
+    assert main(["--quiet", "plan-and-track", str(m), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "[planner] goal_tolerance" in err and str(m) in err, err
+    assert not out.exists()

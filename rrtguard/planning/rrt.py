@@ -26,10 +26,11 @@ import numpy as np
 from ..boxes import Box
 from ..model import ReluMLP
 from ..scenario import Scenario
+from ..step_scales import step_reach
 from .paths import dijkstra_path, edge_weights_l1, path_length_l1
 from .settings import PlannerSettings
 
-__all__ = ["PlanResult", "PlanningError", "SafeSet", "ReachTree", "plan", "control_grid", "boxes_filter", "step_reach",
+__all__ = ["PlanResult", "PlanningError", "SafeSet", "ReachTree", "plan", "control_grid", "boxes_filter",
            "metric_weights"]
 
 POS = [0, 1]  # the default plane: the position dimensions every distance is measured on (Scenario.plane)
@@ -172,21 +173,10 @@ def boxes_filter(boxes: list[Box], margin) -> Callable[[np.ndarray], np.ndarray]
     return outside
 
 
-def step_reach(model: ReluMLP, state_box: Box, control_box: Box, n: int = 2048) -> np.ndarray:
-    """The largest change |f~(x, u)_d - x_d| of each state dimension d in one model step, sampled over X x U
-    (n seeded uniform samples plus U's corners at X's centre, so reproducible): what one step can change."""
-    rng = np.random.default_rng(0)
-    x, u = state_box.sample(rng, n), control_box.sample(rng, n)
-    corners = control_box.corners()
-    x = np.vstack([x, np.broadcast_to(state_box.center, (len(corners), state_box.dim))])
-    u = np.vstack([u, corners])
-    return np.max(np.abs(model.step(x, u) - x), axis=0)
-
-
 def metric_weights(reach: np.ndarray, plane) -> tuple[float, ...]:
     """The full-state metric's weights in the tree's order (the plane's two, then the other states): 1 on the
-    plane, r_plane / r_d on another state d (r the ``step_reach``), so one step moves every dimension about as far
-    in the metric; a state no step changes gets weight 0."""
+    plane, r_plane / r_d on another state d (r from ``rrtguard.step_scales.step_reach``), so one step moves every
+    dimension about as far in the metric; a state no step changes gets weight 0."""
     reach = np.asarray(reach, dtype=np.float64)
     P = [int(plane[0]), int(plane[1])]
     r_plane = float(np.max(reach[P]))

@@ -53,14 +53,15 @@ class WaypointPolicy:
     """How the loop walks the reference (the paper's rule: pop x^(i) once it lies in the certified box).
 
     lookahead: upcoming waypoints tested against the box; the loop pops through the furthest one inside.
-    pop_tolerance: a waypoint within this l_inf distance of the box (in the plane) counts as inside.
+    pop_tolerance: a waypoint within this l_inf distance of the box (in the plane; one number or one per plane
+    dimension) counts as inside.
     target_distance: aim at the first waypoint at least this far (l2, in the plane) from the last box's
     centre, a pure-pursuit look-ahead (0: the current waypoint).
     goal_tolerance: the run ends when the goal lies within this l1 distance of the box's plane projection.
     """
 
     lookahead: int = 1
-    pop_tolerance: float = 0.0
+    pop_tolerance: float | np.ndarray = 0.0
     target_distance: float = 0.0
     goal_tolerance: float = 0.0
 

@@ -23,9 +23,14 @@ FILE`` replaces the map's model as for every system, and its stored eps_x then w
 
 Planner defaults (a map's ``[planner]`` table overrides each): ``grid`` steering (any net), the metric on the
 plane only, clearance = max(4 max_plane(eps_x + eps_y), 1% of the plane's smaller side) so the certified
-box fits around every waypoint, goal tolerance = 2% of the plane's smaller side (l1).  The loop pops a waypoint
-once the certified box comes within half of one step's largest plane displacement (sampled over X x U) of it,
+box fits around every waypoint, goal tolerance = 2% of the plane's smaller side (l1), the full-state metric
+(``metric = "full"``: every state dimension scaled by what one model step can change in it, so the tree tells
+a node that arrives at speed from one that can still turn).  The loop pops a waypoint once the certified box
+comes within half of one step's largest displacement (sampled over X x U) of it in each plane dimension,
 looking 10 waypoints ahead: a system with inertia passes waypoints between steps.
+
+"Reached" is in the plane's own units: the run reaches the goal when the whole certified box's plane
+projection -- hence the true state -- lies within ``goal_tolerance`` (l1) of the goal (``goal_reached``).
 """
 from __future__ import annotations
 
@@ -37,6 +42,7 @@ import numpy as np
 
 from ..planning.settings import PlannerSettings
 from ..scenario import SystemSpec
+from ..step_scales import control_authority, step_reach
 from .base import DynamicsError, Platform, WaypointPolicy
 
 __all__ = ["CustomPlatform"]
@@ -48,8 +54,8 @@ class CustomPlatform(Platform):
     state_names = ()
     control_names = ()
     additive_model_error = True
-    #: the guard's objective weight of each non-plane state (``objective_weights``)
-    other_weight = 0.02
+    #: how much less a control's effect on a non-plane state counts than on the plane (``objective_weights``)
+    plane_priority = 0.4
 
     def __init__(self, scenario, model=None, eps_x=None, **kw):
         n_x, n_u = scenario.state_box.dim, scenario.control_box.dim
@@ -61,10 +67,15 @@ class CustomPlatform(Platform):
         self.dynamics = self._import_dynamics() if self.dynamics_name else None
         self.additive_model_error = self.dynamics is None
         # a system with inertia passes waypoints between two steps: a box within half a step's reach of a
-        # waypoint has reached it; the goal, within the planner's goal tolerance plus that
+        # waypoint has reached it, per plane dimension (so in each dimension's own units, rad and rad/s alike)
         pop = 0.5 * self._step_reach()
+        tol, floor = float(self.planner_settings.goal_tolerance), float(np.sum(self.eps_x[list(self.plane_dims)]))
+        if tol < floor:   # every certified box is at least eps_x wide on each side: the goal test could never pass
+            raise ValueError(f"{self.scenario.path or '<map>'}: [planner] goal_tolerance: {tol:g} is below the sum of "
+                             f"eps_x over the plane ({floor:g}), the least l1 half-width of a certified box, so no run "
+                             f"could reach the goal")
         self.policy = WaypointPolicy(lookahead=10, pop_tolerance=pop,
-                                     goal_tolerance=float(self.planner_settings.goal_tolerance) + pop)
+                                     goal_tolerance=float(self.planner_settings.goal_tolerance))
 
     def _where(self, key: str) -> str:
         return f"{self.scenario.path or '<map>'}: [model] {key}"
@@ -99,13 +110,16 @@ class CustomPlatform(Platform):
                              f"outputs")
         return net, None
 
-    def _step_reach(self, n: int = 2048) -> float:
-        """The largest l_inf plane displacement of one model step, sampled over X x U (seeded, so reproducible)."""
+    def _step_reach(self) -> np.ndarray:
+        """The largest change of each plane dimension in one model step, sampled over X x U (``step_reach``)."""
         sc = self.scenario
-        rng = np.random.default_rng(0)
-        x, u = sc.state_box.sample(rng, n), sc.control_box.sample(rng, n)
-        d = list(self.plane_dims)
-        return float(np.max(np.abs(self.model.step(x, u)[:, d] - x[:, d])))
+        return step_reach(self.model, sc.state_box, sc.control_box)[list(self.plane_dims)]
+
+    def goal_reached(self, box) -> bool:
+        """Reached means the true state is at the goal: every point of the certified box's plane projection (so
+        the true state, which the box contains) lies within ``goal_tolerance`` (l1, in the plane's own units,
+        the map's ``[planner] goal_tolerance`` or the default) of the goal.  The other states are free."""
+        return box.project(list(self.plane_dims)).max_distance_l1(self.scenario.goal) <= self.policy.goal_tolerance
 
     def pop_waypoints(self, waypoints: list, box) -> None:
         """The paper's rule (``Platform.pop_waypoints``), then drop the waypoints before the one nearest to the
@@ -118,13 +132,20 @@ class CustomPlatform(Platform):
             del waypoints[: int(np.argmin(np.linalg.norm(window - c, axis=1)))]
 
     def objective_weights(self) -> np.ndarray:
-        """The guard's l1 weights: 1 on the plane, ``other_weight`` elsewhere.  A one-step guard moves the
-        other states (a velocity, say) far more than the plane ones (the double integrator: dt = 0.1 in velocity,
-        dt^2 / 2 = 0.005 in position per unit of u), so equal weights let it chase the waypoint's other states
-        while the plane position drifts; 0.02 keeps the plane first (0.02 dt < dt^2 / 2) and was tracked to the
-        goal on maps/double_integrator.toml for seeds 1-3 in every disturbance mode (0.1 got stuck in 3 of 9)."""
-        w = np.full(self.scenario.state_box.dim, float(self.other_weight))
-        w[list(self.plane_dims)] = 1.0
+        """The guard's l1 weights (eq. mip_objective): 1 on the plane, and on another state d
+        ``plane_priority`` a_plane / a_d, a the ``control_authority`` (how far U moves each state in one step,
+        a_plane the smaller of the plane's two).  A one-step guard moves the other states (a velocity, say) far
+        more than the plane ones (the double integrator: dt in velocity, dt^2 / 2 in position per unit of u),
+        so equal weights let it chase the waypoint's other states while the position drifts; with these weights
+        a control's effect on any other state is worth ``plane_priority`` < 1 of its effect on the position,
+        which keeps the plane first.  ``plane_priority`` = 0.4 gives 0.02 on maps/double_integrator.toml, the
+        value tracked to the goal there for seeds 1-3 in every disturbance mode by hand (0.1 got stuck in 3 of 9)."""
+        sc = self.scenario
+        a = control_authority(self.model, sc.state_box, sc.control_box)
+        P = list(self.plane_dims)
+        a_plane = float(np.min(a[P]))
+        w = np.where(a > 0, self.plane_priority * a_plane / np.where(a > 0, a, 1.0), 1.0)
+        w[P] = 1.0
         return w
 
     # -- the true system ---------------------------------------------------------------------------
