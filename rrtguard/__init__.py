@@ -7,12 +7,14 @@ from .boxes import Box
 from .model import ReluMLP
 
 __all__ = ["Box", "ReluMLP", "SafetyGuard", "load_model", "load_model_with_extras", "save_onnx", "load_scenario",
-           "make_platform", "track"]
+           "make_platform", "track",
+           "fit"]
 __version__ = "0.1.0"
 
 
 _LAZY = {"SafetyGuard": "control.guard", "load_scenario": "systems", "make_platform": "systems", "track": "tracking",
-         "load_model": "io", "load_model_with_extras": "io", "save_onnx": "io"}
+         "load_model": "io", "load_model_with_extras": "io", "save_onnx": "io",
+         "fit": "learning.fit"}
 
 
 def __getattr__(name):

@@ -266,6 +266,29 @@ def cmd_train(args) -> int:
     return EXIT_OK
 
 
+def cmd_fit(args) -> int:
+    """rrtguard fit DATA.npz: a ReLU net of the pass-through form and a measured eps_x (rrtguard.learning.fit)."""
+    from .learning.fit import fit_result, load_data, save_fit
+
+    out = Path(args.out)
+    if not out.parent.exists():
+        raise InputError(f"--out {out}: folder {out.parent} does not exist")
+    try:
+        hidden = [int(h) for h in args.hidden.split(",")]
+    except ValueError:
+        raise InputError(f"--hidden: expected layer sizes like 16,16, got {args.hidden!r}") from None
+    try:
+        x, u, xn = load_data(args.data)
+        res = fit_result(x, u, xn, hidden, val_frac=args.val_frac, safety_factor=args.safety_factor,
+                         steps=args.steps, seed=args.seed, progress=not args.quiet)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    save_fit(res, out)
+    print(f"rrtguard: wrote {out}: {res.model}, eps_x = {np.round(res.eps_x, 6).tolist()} "
+          f"({res.info['eps_x_method']}), trained in {res.info['train_seconds']:.1f} s")
+    return EXIT_OK
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2, no usage dump on stderr noise
         self.exit(EXIT_BAD_INPUT, f"rrtguard: error: {message} (see rrtguard --help)\n")
@@ -280,6 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
                "  rrtguard plan-and-track maps/car_maze.toml --out runs/car --disturbance corners\n"
                "  rrtguard plan-and-track maps/double_integrator.toml --out runs/di --horizon 3 --animate\n"
                "  rrtguard train car --out car.npz\n"
+               "  rrtguard fit transitions.npz --hidden 16,16 --out model.npz\n"
                "  rrtguard campaign maps/robot_maze.toml maps/car_maze.toml --seeds 10 --workers 2 --out runs/campaign",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -326,6 +350,23 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--seed", type=int, default=0)
     tr.set_defaults(func=cmd_train)
 
+    fi = sub.add_parser("fit", help="fit a ReLU network to transitions (x, u, x_next) and measure its eps_x",
+                        description="Fit f~(x, u) ~ x_next to the arrays x (N, n_x), u (N, n_u), x_next (N, n_x) of "
+                        "DATA.npz: an affine part (least squares) carried by exact pass-through neurons plus a ReLU "
+                        "residual (PyTorch, fixed seed), normalisation folded into the weights. eps_x = the largest "
+                        "error on a held-out fraction times a safety factor: a measured bound, not a proof. Writes "
+                        "an .npz model with eps_x and how it was obtained. Exit code 2 on bad data.")
+    fi.add_argument("data", metavar="DATA.npz", help=".npz file with arrays x, u, x_next")
+    fi.add_argument("--hidden", default="16,16", help="hidden layer sizes of the residual (default 16,16)")
+    fi.add_argument("--out", required=True, metavar="FILE", help="where to write the .npz model")
+    fi.add_argument("--val-frac", type=float, default=0.2, metavar="F",
+                    help="held-out fraction that measures eps_x (default 0.2)")
+    fi.add_argument("--safety-factor", type=float, default=1.5, metavar="S",
+                    help="eps_x = S x the held-out maximum error (default 1.5)")
+    fi.add_argument("--steps", type=int, default=4000, help="optimiser steps (default 4000)")
+    fi.add_argument("--seed", type=int, default=0)
+    fi.set_defaults(func=cmd_fit)
+
     ca = sub.add_parser("campaign", help="many closed-loop runs (map x seed x disturbance mode), resumable",
                         description="Run every MAP x seed x disturbance mode as an independent closed-loop run "
                         "(plan with that seed, then track), locally in a process pool or on a Dask cluster. "
@@ -358,7 +399,7 @@ def main(argv=None) -> int:
     if not getattr(args, "command", None):
         parser.print_help()
         return EXIT_BAD_INPUT
-    for name in ("max_steps", "samples", "epochs"):
+    for name in ("max_steps", "samples", "epochs", "steps"):
         if getattr(args, name, 1) is not None and getattr(args, name, 1) < 1:
             print(f"rrtguard: error: --{name.replace('_', '-')} must be >= 1", file=sys.stderr)
             return EXIT_BAD_INPUT
