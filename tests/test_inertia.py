@@ -13,7 +13,7 @@ from rrtguard.boxes import Box
 from rrtguard.cli import main
 from rrtguard.model import ReluMLP
 from rrtguard.planning.rrt import metric_weights
-from rrtguard.step_scales import control_authority, step_reach
+from rrtguard.step_scales import control_authority, step_reach, stopping_distance
 from rrtguard.systems import load_scenario, make_platform
 from rrtguard.tracking import RunStatus, track
 
@@ -129,3 +129,16 @@ def test_a_goal_tolerance_no_certified_box_can_meet_is_bad_input(tmp_path, capsy
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "[planner] goal_tolerance" in err and str(m) in err, err
     assert not out.exists()
+
+
+def test_stopping_distance_and_derived_defaults():
+    # the double integrator with |a| <= 1, dt = 0.1, |v| <= 1: 10 steps to stop from full speed, 0.5 m on the way
+    p = make_platform(load_scenario(DI))
+    sc = p.scenario
+    assert abs(stopping_distance(p.model, sc.state_box, sc.control_box) - 0.5) < 1e-9
+    assert abs(p.planner_settings.clearance - 0.5) < 1e-9          # the clearance leaves room to brake
+    assert np.allclose(p.weights, [1, 1, 0.04, 0.04])               # control authority: 0.4 * 0.01 / 0.1
+    np.testing.assert_allclose(p.policy.pop_tolerance, [0.05, 0.05])   # half a step at full speed
+    # the bundled double integrator (|a| <= 10) stops within one step: its defaults stay as they were
+    old = make_platform(load_scenario(MAPS / "double_integrator.toml"))
+    assert np.isclose(old.planner_settings.clearance, 0.1) and np.allclose(old.weights, [1, 1, 0.02, 0.02])

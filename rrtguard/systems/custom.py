@@ -21,11 +21,13 @@ The net f~ is the model of eq. (nn_structure) and eps_x its error bound (eq. bou
 An eps_x stored in the model file is not used (the map's ``[uncertainty] eps_x`` is required); ``--model
 FILE`` replaces the map's model as for every system, and its stored eps_x then wins.
 
-Planner defaults (a map's ``[planner]`` table overrides each): ``grid`` steering (any net), the metric on the
-plane only, clearance = max(4 max_plane(eps_x + eps_y), 1% of the plane's smaller side) so the certified
-box fits around every waypoint, goal tolerance = 2% of the plane's smaller side (l1), the full-state metric
-(``metric = "full"``: every state dimension scaled by what one model step can change in it, so the tree tells
-a node that arrives at speed from one that can still turn).  The loop pops a waypoint once the certified box
+Planner defaults (a map's ``[planner]`` table overrides each): ``grid`` steering (any net), clearance =
+max(4 max_plane(eps_x + eps_y), 1% of the plane's smaller side, the stopping distance) so the certified box
+fits around every waypoint and a one-step guard tracking it at speed has room to brake
+(``step_scales.stopping_distance``: 0.5 m for the double integrator with |a| <= 1 and 1 m/s), goal tolerance =
+2% of the plane's smaller side (l1), the full-state metric (``metric = "full"``: every state dimension scaled
+by what one model step can change in it, so the tree tells a node that arrives at speed from one that can still
+turn).  The loop pops a waypoint once the certified box
 comes within half of one step's largest displacement (sampled over X x U) of it in each plane dimension,
 looking 10 waypoints ahead: a system with inertia passes waypoints between steps.
 
@@ -42,7 +44,7 @@ import numpy as np
 
 from ..planning.settings import PlannerSettings
 from ..scenario import SystemSpec
-from ..step_scales import control_authority, step_reach
+from ..step_scales import control_authority, step_reach, stopping_distance
 from .base import DynamicsError, Platform, WaypointPolicy
 
 __all__ = ["CustomPlatform"]
@@ -62,6 +64,10 @@ class CustomPlatform(Platform):
         self.state_names = tuple(f"x{i}" for i in range(n_x))
         self.control_names = tuple(f"u{i}" for i in range(n_u))
         self.plane_labels = tuple(f"$x_{i}$" for i in scenario.plane)
+        self.scenario = scenario
+        if model is None:   # the planner's defaults (asked for by Platform.__init__) are derived from the net
+            model, _ = self.default_model()
+        self._net = model
         super().__init__(scenario, model, eps_x, **kw)
         self.dynamics_name = (scenario.model or {}).get("dynamics")
         self.dynamics = self._import_dynamics() if self.dynamics_name else None
@@ -86,7 +92,8 @@ class CustomPlatform(Platform):
         d = list(sc.plane)
         side = float(np.min(sc.state_box.width[d]))
         eps = float(np.max((sc.eps_x + sc.eps_y)[d])) if sc.eps_x is not None and sc.eps_y is not None else 0.0
-        return PlannerSettings(clearance=max(4 * eps, 0.01 * side), goal_tolerance=0.02 * side, steer="grid",
+        stop = stopping_distance(self._net, sc.state_box, sc.control_box, sc.plane)
+        return PlannerSettings(clearance=max(4 * eps, 0.01 * side, stop), goal_tolerance=0.02 * side, steer="grid",
                                time_limit=60.0, max_nodes=50_000, goal_bias=0.1, extend=10, heading_weight=0.0,
                                metric="full")
 
