@@ -131,15 +131,17 @@ def compare_custom(sc, seeds: int, time_limit: float) -> None:
     from rrtguard.systems import make_platform
 
     platform = make_platform(sc)
-    rows = {"RG-RRT": [], "oc.RRT": [], "oc.KPIECE1": [], "oc.EST": []}
+    rows = {"RG-RRT full": [], "RG-RRT plane": [], "oc.RRT": [], "oc.KPIECE1": [], "oc.EST": []}
     for seed in range(seeds):
         line = [f"seed {seed}:"]
-        try:
-            r = platform.plan(seed=seed, time_limit=time_limit, max_nodes=10**7)
-            rows["RG-RRT"].append((r.n_nodes, r.plan_s, r.path_length_l1))
-            line.append(f"RG-RRT {r.n_nodes} nodes {r.plan_s:.2f} s;")
-        except PlanningError:
-            line.append("RG-RRT FAIL;")
+        for metric in ("full", "plane"):   # the default (full-state metric) and the plane-only metric
+            name = f"RG-RRT {metric}"
+            try:
+                r = platform.plan(seed=seed, time_limit=time_limit, max_nodes=10**7, metric=metric)
+                rows[name].append((r.n_nodes, r.plan_s, r.path_length_l1))
+                line.append(f"{name} {r.n_nodes} nodes {r.plan_s:.2f} s;")
+            except PlanningError:
+                line.append(f"{name} FAIL;")
         for name in ("oc.RRT", "oc.KPIECE1", "oc.EST"):
             ok, n, dt, L = ompl_custom(platform, name, time_limit)
             if ok:
@@ -148,7 +150,7 @@ def compare_custom(sc, seeds: int, time_limit: float) -> None:
         print(" ".join(line), flush=True)
     st = platform.planner_settings
     print(f"\n{sc.name}: {seeds} seeds, time limit {time_limit:.0f} s, clearance {st.clearance:.3g}, goal tolerance "
-          f"{st.goal_tolerance:.3g} (l1, plane), RG-RRT metric {st.metric}")
+          f"{st.goal_tolerance:.3g} (l1, plane)")
     print(f"{'planner':17s} {'solved':>7s}   {'nodes':>8s} {'p90':>8s}   {'time s':>7s} {'p90':>7s}   {'l1 len':>7s}")
     for name, r in rows.items():
         print(f"{name:17s} {len(r):3d}/{seeds:<3d}   {stats(r)}")
