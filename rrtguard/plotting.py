@@ -33,7 +33,8 @@ def new_axes(platform, size: float = 7.0, title: str | None = None):
     fig, ax = plt.subplots(figsize=(size, size * min(max(h / w, 0.4), 2.5)))
     ax.set_xlim(pb.lower[0], pb.upper[0])
     ax.set_ylim(pb.lower[1], pb.upper[1])
-    ax.set_aspect("equal")
+    if getattr(platform, "equal_aspect", True):
+        ax.set_aspect("equal")
     ax.set_xlabel(platform.plane_labels[0])
     ax.set_ylabel(platform.plane_labels[1])
     ax.add_patch(_rect(pb.lower, pb.upper, facecolor="none", edgecolor="black", linewidth=1.2))
@@ -161,8 +162,9 @@ def plot_track(platform, plan, trace, path_png) -> Path:
                                              label="localization $P_{xy}$"))
     draw_task(ax, sc)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, framealpha=0.9)
-    if platform.body is not None and recs:
-        _zoom(ax, platform, recs)
+    if recs:   # a body-less system: a zoom of a few plane widths' hundredths, where its boxes are visible
+        _zoom(ax, platform, recs, span=1.6 if platform.body is not None else
+              0.06 * sc.plane_box.width)
     return save(fig, path_png)
 
 
@@ -183,34 +185,37 @@ def _draw_predicted(ax, platform, recs, n_shown: int = 12) -> None:
                                      linestyles="--", zorder=5, label="predicted boxes $B_2 .. B_N$"))
 
 
-def _zoom(ax, platform, recs, span: float = 1.6, steps: int = 6) -> None:
-    """A zoomed inset beside the map: a few consecutive steps of a robot with a body, with every certified box,
-    the localization polygon and the body, where the full map is too coarse to show them."""
+def _zoom(ax, platform, recs, span=1.6, steps: int = 6) -> None:
+    """A zoomed inset beside the map: a few consecutive steps with every certified box (and, for a robot with a
+    body, the localization polygon and the body), where the full map is too coarse to show them."""
     from matplotlib.collections import PolyCollection
     from matplotlib.patches import Polygon as MplPolygon
 
     k0 = len(recs) // 3
     part = recs[k0:k0 + steps]
-    c = np.mean([r["x_next"][:2] for r in part], axis=0)
+    P = list(platform.plane_dims)
+    c = np.mean([np.asarray(r["x_next"])[P] for r in part], axis=0)
     iax = ax.inset_axes([1.05, 0.0, 0.55, 0.55])
-    iax.set_xlim(c[0] - span, c[0] + span)
-    iax.set_ylim(c[1] - span, c[1] + span)
-    iax.set_aspect("equal")
+    span = np.broadcast_to(np.asarray(span, dtype=np.float64), (2,))   # half-widths per plane axis
+    iax.set_xlim(c[0] - span[0], c[0] + span[0])
+    iax.set_ylim(c[1] - span[1], c[1] + span[1])
+    if getattr(platform, "equal_aspect", True):
+        iax.set_aspect("equal")
     iax.tick_params(labelsize=6)
     iax.set_title(f"steps {part[0]['k']}-{part[-1]['k']}", fontsize=7)
     draw_obstacles(iax, platform.scenario, label=None)
-    quads = _quads([r["box_lower"] for r in part], [r["box_upper"] for r in part])
+    quads = _quads([np.asarray(r["box_lower"])[P] for r in part], [np.asarray(r["box_upper"])[P] for r in part])
     iax.add_collection(PolyCollection(quads, facecolors=(0.2, 0.7, 0.3, 0.25), edgecolors=(0.1, 0.5, 0.2, 1.0),
                                       linewidths=0.6))
     polys = [np.asarray(r["polygon"]) for r in part if "polygon" in r]
     if polys:
         iax.add_collection(PolyCollection(polys, facecolors=(0.95, 0.55, 0.0, 0.35),
                                           edgecolors=(0.8, 0.4, 0.0, 1.0), linewidths=0.5))
-    for r in part[::2]:
+    for r in part[::2] if platform.body is not None else ():
         iax.add_patch(MplPolygon(platform.outline(r["x_next"]), closed=True, fill=False, edgecolor="#264653", lw=0.7))
-    xs = np.array([r["x_next"][:2] for r in part])
+    xs = np.array([np.asarray(r["x_next"])[P] for r in part])
     iax.plot(xs[:, 0], xs[:, 1], "*", color="#1d4ed8", ms=3)
-    ref = np.array([r["x_ref"][:2] for r in part])
+    ref = np.array([np.asarray(r["x_ref"]).reshape(-1, len(r["x_next"]))[0, P] for r in part])
     iax.plot(ref[:, 0], ref[:, 1], "o", color="#d62828", ms=2)
     ax.indicate_inset_zoom(iax, edgecolor="0.3")
 

@@ -100,7 +100,7 @@ _TABLES = {  # top-level name -> (kind, allowed keys); kind "table", "array" (of
     "beacons": ("array", {"position"}),
     "planner": ("table", set(PLANNER_KEYS)),
     "guard": ("table", {"horizon"}),
-    "model": ("table", {"file", "plane", "dynamics"}),
+    "model": ("table", {"file", "plane", "dynamics", "state_names", "control_names"}),
 }
 
 
@@ -239,7 +239,7 @@ def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None) -> 
               _get(ctx, b, "bounds", "control_upper", n_u))
     plane_dims, model = (0, 1), None
     if spec.model:
-        plane_dims, model = _model_table(ctx, _table(ctx, doc, "model", True), n_x)
+        plane_dims, model = _model_table(ctx, _table(ctx, doc, "model", True), n_x, n_u)
     elif "model" in doc:
         raise ctx.err("[model]", f"the {system} system takes no [model] table (its model is its own; use --model "
                       f"FILE to replace it)")
@@ -361,7 +361,7 @@ def _dims(ctx: _Ctx, b: dict, spec: SystemSpec) -> tuple[int, int]:
     return out[0], out[1]
 
 
-def _model_table(ctx: _Ctx, t: dict, n_x: int) -> tuple[tuple[int, int], dict]:
+def _model_table(ctx: _Ctx, t: dict, n_x: int, n_u: int) -> tuple[tuple[int, int], dict]:
     """The [model] table: ``file`` (a model file, relative to the map's folder), ``plane`` (two distinct state
     indices, default [0, 1]) and an optional ``dynamics = "module:function"`` (the true system)."""
     if "file" not in t:
@@ -384,4 +384,10 @@ def _model_table(ctx: _Ctx, t: dict, n_x: int) -> tuple[tuple[int, int], dict]:
         mod, _, fn = dyn.partition(":") if isinstance(dyn, str) else ("", "", "")
         if not (mod and fn and all(p.isidentifier() for p in mod.split(".")) and fn.isidentifier()):
             raise ctx.err("[model] dynamics", f"expected \"module:function\", got {_fmt(dyn)}")
-    return (plane[0], plane[1]), {"file": base / f, "dynamics": dyn}
+    names = {}
+    for key, n in (("state_names", n_x), ("control_names", n_u)):   # optional labels for plots and summaries
+        v = t.get(key)
+        if v is not None and (not isinstance(v, list) or len(v) != n or not all(isinstance(a, str) for a in v)):
+            raise ctx.err(f"[model] {key}", f"expected {n} strings, got {_fmt(v)}")
+        names[key] = tuple(v) if v is not None else None
+    return (plane[0], plane[1]), {"file": base / f, "dynamics": dyn, **names}

@@ -142,3 +142,26 @@ def test_stopping_distance_and_derived_defaults():
     # the bundled double integrator (|a| <= 10) stops within one step: its defaults stay as they were
     old = make_platform(load_scenario(MAPS / "double_integrator.toml"))
     assert np.isclose(old.planner_settings.clearance, 0.1) and np.allclose(old.weights, [1, 1, 0.02, 0.02])
+
+
+def test_state_names_label_plots_and_set_the_aspect(tmp_path):
+    p = make_platform(load_scenario(DI))
+    assert p.plane_labels == ("p_x (m)", "p_y (m)") and p.control_names == ("a_x (m/s^2)", "a_y (m/s^2)")
+    assert p.equal_aspect
+    # a plane of two different units (position and velocity): no equal aspect
+    text = DI.read_text().replace('file  = "di_inertia.npz"', f'file  = "{MAPS / "di_inertia.npz"}"')
+    m = tmp_path / "pv.toml"
+    walls = text[text.index("[[obstacles]]"):]
+    m.write_text(text.replace(walls, "").replace("plane = [0, 1]", "plane = [0, 2]")
+                 .replace("goal  = [11.0, 10.0]", "goal  = [11.0, 0.5]"))
+    q = make_platform(load_scenario(m))
+    assert q.plane_labels == ("p_x (m)", "v_x (m/s)") and not q.equal_aspect
+    from rrtguard.plotting import new_axes
+
+    fig, ax = new_axes(q)
+    assert ax.get_xlabel() == "p_x (m)" and ax.get_ylabel() == "v_x (m/s)" and ax.get_aspect() != 1.0
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace('state_names   = ["p_x (m)", "p_y (m)", "v_x (m/s)", "v_y (m/s)"]',
+                                'state_names = ["p_x", "p_y"]'))
+    with pytest.raises(ValueError, match=r"\[model\] state_names: expected 4 strings"):
+        load_scenario(bad)

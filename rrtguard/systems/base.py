@@ -75,6 +75,8 @@ class Platform:
     state_names: ClassVar[tuple[str, ...]]
     control_names: ClassVar[tuple[str, ...]]
     plane_labels: ClassVar[tuple[str, str]] = ("x", "y")
+    #: plots draw the plane with an equal aspect (False when its two axes have different units)
+    equal_aspect: bool = True
     #: the model error enters the true system as additive process noise w_x (else the true system differs
     #: from the net by itself, within eps_x)
     additive_model_error: ClassVar[bool] = True

@@ -37,6 +37,7 @@ projection -- hence the true state -- lies within ``goal_tolerance`` (l1) of the
 from __future__ import annotations
 
 import importlib
+import re
 import sys
 from pathlib import Path
 
@@ -61,9 +62,14 @@ class CustomPlatform(Platform):
 
     def __init__(self, scenario, model=None, eps_x=None, **kw):
         n_x, n_u = scenario.state_box.dim, scenario.control_box.dim
-        self.state_names = tuple(f"x{i}" for i in range(n_x))
-        self.control_names = tuple(f"u{i}" for i in range(n_u))
-        self.plane_labels = tuple(f"$x_{i}$" for i in scenario.plane)
+        m = scenario.model or {}
+        self.state_names = m.get("state_names") or tuple(f"x{i}" for i in range(n_x))
+        self.control_names = m.get("control_names") or tuple(f"u{i}" for i in range(n_u))
+        self.plane_labels = (tuple(self.state_names[i] for i in scenario.plane) if m.get("state_names")
+                             else tuple(f"$x_{i}$" for i in scenario.plane))
+        # plots keep an equal aspect unless the map's names give the plane two different units, "p (m)", "v (m/s)"
+        units = [re.findall(r"[(\[]([^)\]]*)[)\]]\s*$", lab) for lab in self.plane_labels]
+        self.equal_aspect = not (all(units) and units[0] != units[1])
         self.scenario = scenario
         if model is None:   # the planner's defaults (asked for by Platform.__init__) are derived from the net
             model, _ = self.default_model()
