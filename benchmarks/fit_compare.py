@@ -1,14 +1,15 @@
 """rrtguard.fit against a plain MLP of the same size, on data from two known systems.
 
-For each system: N transitions sampled uniformly over X x U; ``rrtguard.fit`` (affine part on pass-through
-neurons + a ReLU residual, hidden 16,16) and a plain MLP n_in-16-16-n_x (inputs and outputs normalised, folded
-in; Adam, the same number of steps, MSE then the p-norm phase, its own learning rate 1e-2 one-cycle) -- both
-given eps_x the same way (held-out max x 1.5).  Prints the training time, eps_x, the error on 20k fresh
-samples, and the width of interval boxes propagated 3 steps from a box of half-width 0.01 around a state
-(the control fixed; box_{k+1} = interval image of box_k x {u}, grown by eps_x) -- what the guard's certified
-boxes grow like.
+For each system: N transitions sampled uniformly over X x U; ``rrtguard.fit`` (affine part on pass-through neurons +
+a ReLU residual, hidden 16,16) and a plain MLP n_in-16-16-n_x (inputs and outputs normalised, folded in; Adam, the
+same number of steps, MSE then the p-norm phase, its own learning rate 1e-2 one-cycle) -- both given eps_x the same
+way (held-out max x 1.5, the factor of the README's figures; rrtguard.fit now defaults to 2). Prints the training
+time, eps_x, the error on 20k fresh samples, and the width of interval boxes propagated 3 steps from a box of half-
+width 0.01 around a state (the control fixed; box_{k+1} = interval image of box_k x {u}, grown by eps_x) -- what the
+guard's certified boxes grow like.
 
     .venv/bin/python benchmarks/fit_compare.py [--n 4000] [--steps 4000]
+
 """
 from __future__ import annotations
 
@@ -111,7 +112,7 @@ def main() -> None:
         xn = f(x, u)
         xt, ut = X.sample(rng, 20_000), U.sample(rng, 20_000)
         t0 = time.perf_counter()
-        r = fit_result(x, u, xn, (16, 16), steps=args.steps, seed=0)
+        r = fit_result(x, u, xn, (16, 16), steps=args.steps, seed=0, safety_factor=1.5)
         t_fit = time.perf_counter() - t0
         t0 = time.perf_counter()
         plain, eps_plain = plain_mlp(x, u, xn, (16, 16), args.steps, 0)

@@ -361,8 +361,8 @@ def build_parser() -> argparse.ArgumentParser:
     fi.add_argument("--out", required=True, metavar="FILE", help="where to write the .npz model")
     fi.add_argument("--val-frac", type=float, default=0.2, metavar="F",
                     help="held-out fraction that measures eps_x (default 0.2)")
-    fi.add_argument("--safety-factor", type=float, default=1.5, metavar="S",
-                    help="eps_x = S x the held-out maximum error (default 1.5)")
+    fi.add_argument("--safety-factor", type=float, default=2.0, metavar="S",
+                    help="eps_x = S x the held-out maximum error (default 2)")
     fi.add_argument("--steps", type=int, default=4000, help="optimiser steps (default 4000)")
     fi.add_argument("--seed", type=int, default=0)
     fi.set_defaults(func=cmd_fit)

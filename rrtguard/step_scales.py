@@ -3,8 +3,8 @@
 Plain numpy over a ``ReluMLP`` f~ and the boxes X, U; sampled (seeded, so reproducible), never a bound:
 * ``step_reach``: the largest change |f~(x, u)_d - x_d| over X x U -- the planner's full-state metric
   (``planning.rrt.metric_weights``) and the custom systems' waypoint popping use it;
-* ``stopping_distance``: an estimate of how far the plane position runs on while the other states (a velocity)
-  come back from the edge of X to its centre -- the planner's default clearance for custom systems;
+* ``stopping_distance``: how far the plane position runs on while braking as hard as the grid of controls allows,
+  simulated from X's corners -- the planner's default clearance for custom systems;
 * ``control_authority``: how far the control alone moves f~(x, .)_d at a fixed x, the half-width of the interval
   image of {x} x U (Prop. 2 with a point x), its median over X -- the guard's objective weights use it.
 """
@@ -39,15 +39,40 @@ def control_authority(model: ReluMLP, state_box: Box, control_box: Box, n: int =
     return np.median((hi - lo) / 2, axis=0)
 
 
-def stopping_distance(model: ReluMLP, state_box: Box, control_box: Box, plane=(0, 1)) -> float:
-    """0.5 k r_plane: k = max over the non-plane states d of ceil(half_width_X[d] / r_d) steps to bring d from X's
-    edge to its centre (r = ``step_reach``), the position moving at most r_plane per step and on average half of
-    it while braking (exact for the double integrator from full speed: v_max^2 / (2 a_max) = 0.5 k dt v_max).
-    An estimate, not a bound; 0 when every state is in the plane."""
-    r = step_reach(model, state_box, control_box)
+def stopping_distance(model: ReluMLP, state_box: Box, control_box: Box, plane=(0, 1), n: int = 64,
+                      max_steps: int = 200, grid: int = 5) -> float:
+    """How far the plane position runs on while the system brakes: from X's corners and n sampled states, each
+    step applies the grid control (``grid`` per axis, corners included) that moves the plane position least (l2),
+    while each step moves it less than the one before and by at least 5% of the largest one-step reach; the
+    largest total l2 distance.  The
+    double integrator with |a| <= 1, dt = 0.1 from 1 m/s: 0.09 + 0.08 + ... + 0.01 = 0.45 m.  A greedy estimate by
+    simulation of the net, not a bound; the heading of a unicycle, say, does not count (it moves no position)."""
+    rng = np.random.default_rng(0)
+    corners = state_box.corners()
+    corners = corners[rng.permutation(len(corners))[:64]]
+    x = np.vstack([corners, state_box.sample(rng, n)])
+    axes = [np.linspace(lo, hi, grid) for lo, hi in zip(control_box.lower, control_box.upper)]
+    U = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, control_box.dim)
     P = [int(plane[0]), int(plane[1])]
-    others = [d for d in range(state_box.dim) if d not in P and r[d] > 0]
-    if not others:
-        return 0.0
-    k = max(int(np.ceil(state_box.half_width[d] / r[d] - 1e-9)) for d in others)
-    return 0.5 * k * float(np.max(r[P]))
+    # stopped: a step moves less than 5% of the largest one-step reach (a coarse grid may never reach rest exactly)
+    stop = 0.05 * float(np.max(step_reach(model, state_box, control_box)[P]))
+    total = np.zeros(len(x))
+    prev = np.full(len(x), np.inf)
+    moving = np.ones(len(x), dtype=bool)
+    for _ in range(max_steps):
+        if not moving.any():
+            break
+        xm = x[moving]
+        nxt = model.step(np.repeat(xm, len(U), axis=0), np.tile(U, (len(xm), 1))).reshape(len(xm), len(U), -1)
+        d = np.linalg.norm(nxt[:, :, P] - xm[:, None, P], axis=2)
+        k = np.argmin(d, axis=1)
+        best = d[np.arange(len(xm)), k]
+        idx = np.flatnonzero(moving)
+        # braking is over once a step no longer moves less than the one before (at rest, or a coarse grid
+        # oscillating about rest) or moves less than ``stop``; that step is not counted
+        done = (best >= prev[idx]) | (best < stop)
+        total[idx[~done]] += best[~done]
+        prev[idx] = best
+        x[idx] = np.clip(nxt[np.arange(len(xm)), k], state_box.lower, state_box.upper)
+        moving[idx[done]] = False
+    return float(np.max(total))

@@ -1,7 +1,7 @@
 """Fit the unicycle-with-speed model of maps/unicycle.toml from sampled transitions (``rrtguard.fit``).
 
 x = (p_x, p_y, theta, v), u = (omega, a), dt = 0.1 s: p+ = p + dt v (cos theta, sin theta), theta+ = theta + dt omega,
-v+ = v + dt a.  8000 transitions uniform over X x U; hidden 16,16; eps_x = 1.5 x the held-out maximum error
+v+ = v + dt a.  8000 transitions uniform over X x U; hidden 16,16; eps_x = 2 x the held-out maximum error
 (a measured bound, not a proof), written into the model file and printed for the map's [uncertainty] eps_x.
 
     python scripts/make_unicycle.py

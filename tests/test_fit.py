@@ -60,7 +60,7 @@ def test_cli_fit_writes_the_model_with_eps_x_and_its_method(tmp_path, capsys):
     model, extras = ReluMLP.load_with_extras(out)
     assert model.n_in == 6 and model.n_out == 4
     assert extras["eps_x"].shape == (4,) and np.all(extras["eps_x"] > 0)
-    np.testing.assert_allclose(extras["eps_x"], 1.5 * extras["eps_x_val_max"])
+    np.testing.assert_allclose(extras["eps_x"], 2.0 * extras["eps_x_val_max"])
     assert "not a proof" in str(extras["eps_x_method"]) and "100 transitions" in str(extras["eps_x_method"])
     assert "eps_x" in capsys.readouterr().out
 

@@ -132,11 +132,12 @@ def test_a_goal_tolerance_no_certified_box_can_meet_is_bad_input(tmp_path, capsy
 
 
 def test_stopping_distance_and_derived_defaults():
-    # the double integrator with |a| <= 1, dt = 0.1, |v| <= 1: 10 steps to stop from full speed, 0.5 m on the way
+    # the double integrator with |a| <= 1, dt = 0.1, |v| <= 1: from full speed on both axes v+ = 0.9, 0.8, ..., 0:
+    # sqrt(2) (0.09 + ... + 0.01) = sqrt(2) 0.45 on the way
     p = make_platform(load_scenario(DI))
     sc = p.scenario
-    assert abs(stopping_distance(p.model, sc.state_box, sc.control_box) - 0.5) < 1e-9
-    assert abs(p.planner_settings.clearance - 0.5) < 1e-9          # the clearance leaves room to brake
+    assert abs(stopping_distance(p.model, sc.state_box, sc.control_box) - np.sqrt(2) * 0.45) < 1e-9
+    assert abs(p.planner_settings.clearance - np.sqrt(2) * 0.45) < 1e-9   # the clearance leaves room to brake
     assert np.allclose(p.weights, [1, 1, 0.04, 0.04])               # control authority: 0.4 * 0.01 / 0.1
     np.testing.assert_allclose(p.policy.pop_tolerance, [0.05, 0.05])   # half a step at full speed
     # the bundled double integrator (|a| <= 10) stops within one step: its defaults stay as they were

@@ -10,7 +10,9 @@ depth): f~(z) = L z + l + r(z), z = [x; u], where
   outputs normalised, the normalisation folded into the weights (``fold_residual``).
 
 eps_x is **a measured bound, not a proof**: the largest error per state dimension on a held-out fraction of the
-data (``val_frac``, never seen in training) times ``safety_factor`` (default 1.5).  It holds for the true
+data (``val_frac``, never seen in training) times ``safety_factor`` (default 2: on the unicycle of
+benchmarks/fit_compare.py the max error on 20k fresh samples reached 1.61 times the held-out maximum of 800, so
+1.5 was not enough).  It holds for the true
 system only as far as the held-out data represent X x U; a rigorous bound needs the true system
 (``rrtguard.learning.bound`` does it for the car).  The guard's soundness is conditional on it; the closed loop
 counts box escapes, so a bound that is too small shows up there.
@@ -109,7 +111,7 @@ def fold_residual(layers, L: np.ndarray, l0: np.ndarray, in_mean, in_scale, out_
     return ReluMLP(Ws, name=name)
 
 
-def fit_result(x, u, x_next, hidden=(16, 16), *, val_frac: float = 0.2, safety_factor: float = 1.5,
+def fit_result(x, u, x_next, hidden=(16, 16), *, val_frac: float = 0.2, safety_factor: float = 2.0,
                steps: int = 4000, seed: int = 0, progress: bool = False) -> FitResult:
     """Fit the model of the module docstring; ``FitResult`` with eps_x, the held-out and training maxima and
     info (sizes, seconds, how eps_x was obtained)."""
