@@ -7,13 +7,13 @@ from .boxes import Box
 from .model import ReluMLP
 
 __all__ = ["Box", "ReluMLP", "SafetyGuard", "GuardResult", "GuardStatus", "MeasuredSet", "load_model",
-           "load_model_with_extras", "save_onnx", "load_scenario", "make_platform", "track"]
+           "load_model_with_extras", "save_onnx", "load_scenario", "make_platform", "track", "fit"]
 __version__ = "0.1.0"
 
 
 _LAZY = {"SafetyGuard": "control.guard", "GuardResult": "control.result", "GuardStatus": "control.result",
          "MeasuredSet": "measurement", "load_scenario": "systems", "make_platform": "systems", "track": "tracking",
-         "load_model": "io", "load_model_with_extras": "io", "save_onnx": "io"}
+         "load_model": "io", "load_model_with_extras": "io", "save_onnx": "io", "fit": "learning.fit"}
 
 
 def __getattr__(name):

@@ -103,7 +103,7 @@ _TABLES = {  # top-level name -> (kind, allowed keys); kind "table", "array" (of
     "beacons": ("array", {"position"}),
     "planner": ("table", set(PLANNER_KEYS)),
     "guard": ("table", {"horizon", "invariant"}),
-    "model": ("table", {"file", "plane", "dynamics"}),
+    "model": ("table", {"file", "plane", "dynamics", "state_names", "control_names"}),
 }
 
 
@@ -258,7 +258,7 @@ def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None, *, 
               _get(ctx, b, "bounds", "control_upper", n_u))
     plane_dims, model = (0, 1), None
     if spec.model:
-        plane_dims, model = _model_table(ctx, _table(ctx, doc, "model", True), n_x, trust_code)
+        plane_dims, model = _model_table(ctx, _table(ctx, doc, "model", True), n_x, n_u, trust_code)
     elif "model" in doc:
         raise ctx.err("[model]", f"the {system} system takes no [model] table (its model is its own; use --model "
                       f"FILE to replace it)")
@@ -386,7 +386,7 @@ def _dims(ctx: _Ctx, b: dict, spec: SystemSpec) -> tuple[int, int]:
     return out[0], out[1]
 
 
-def _model_table(ctx: _Ctx, t: dict, n_x: int, trust_code: bool = False) -> tuple[tuple[int, int], dict]:
+def _model_table(ctx: _Ctx, t: dict, n_x: int, n_u: int, trust_code: bool = False) -> tuple[tuple[int, int], dict]:
     """The [model] table: ``file`` (a model file, relative to the map's folder), ``plane`` (two distinct state
     indices, default [0, 1]) and an optional ``dynamics = "module:function"`` (the true system: code, so only
     with ``trust_code``; the table then records ``trusted``)."""
@@ -413,4 +413,10 @@ def _model_table(ctx: _Ctx, t: dict, n_x: int, trust_code: bool = False) -> tupl
         if not trust_code:
             raise ctx.err("[model] dynamics", f"{dyn!r} is code the map would run; it is imported only from a map "
                           f"you trust: pass --trust-code (Python: trust_code=True)")
-    return (plane[0], plane[1]), {"file": base / f, "dynamics": dyn, "trusted": dyn is not None}
+    names = {}
+    for key, n in (("state_names", n_x), ("control_names", n_u)):   # optional labels for plots and summaries
+        v = t.get(key)
+        if v is not None and (not isinstance(v, list) or len(v) != n or not all(isinstance(a, str) for a in v)):
+            raise ctx.err(f"[model] {key}", f"expected {n} strings, got {_fmt(v)}")
+        names[key] = tuple(v) if v is not None else None
+    return (plane[0], plane[1]), {"file": base / f, "dynamics": dyn, "trusted": dyn is not None, **names}

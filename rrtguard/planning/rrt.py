@@ -26,10 +26,12 @@ import numpy as np
 from ..boxes import Box
 from ..model import ReluMLP
 from ..scenario import Scenario
+from ..step_scales import step_reach
 from .paths import dijkstra_path, edge_weights_l1, path_length_l1
 from .settings import PlannerSettings
 
-__all__ = ["PlanResult", "PlanningError", "SafeSet", "ReachTree", "plan", "control_grid", "boxes_filter"]
+__all__ = ["PlanResult", "PlanningError", "SafeSet", "ReachTree", "plan", "control_grid", "boxes_filter",
+           "metric_weights"]
 
 
 class PlanningError(RuntimeError):
@@ -167,6 +169,19 @@ def boxes_filter(boxes: list[Box], margin) -> Callable[[np.ndarray], np.ndarray]
         return ~np.any(np.all((P >= lo) & (P <= hi), axis=-1), axis=-1)
 
     return outside
+
+
+def metric_weights(reach: np.ndarray, plane) -> tuple[float, ...]:
+    """The full-state metric's weights in the tree's order (the plane's two, then the other states): 1 on the
+    plane, r_plane / r_d on another state d (r from ``rrtguard.step_scales.step_reach``), so one step moves every
+    dimension about as far in the metric; a state no step changes gets weight 0."""
+    reach = np.asarray(reach, dtype=np.float64)
+    P = [int(plane[0]), int(plane[1])]
+    r_plane = float(np.max(reach[P]))
+    if not r_plane > 0:
+        raise ValueError("metric 'full': one model step never moves the plane position")
+    others = [d for d in range(reach.size) if d not in P]
+    return (1.0, 1.0) + tuple(r_plane / reach[d] if reach[d] > 0 else 0.0 for d in others)
 
 
 def control_grid(control_box: Box, n: int = 5) -> np.ndarray:
@@ -388,8 +403,11 @@ def plan(scenario: Scenario, model: ReluMLP, settings: PlannerSettings | None = 
     safe = SafeSet(scenario.state_box, obstacles, st.clearance, state_filter, plane=P)
     if np.any(safe.lower > safe.upper):
         raise PlanningError(f"clearance {st.clearance} leaves no room inside the state box {scenario.state_box}")
-    hw = float(st.heading_weight)
-    weights = (1.0, 1.0) + ((hw,) if n_x >= 3 and hw > 0 else ())
+    if st.metric == "full":
+        weights = metric_weights(step_reach(model, scenario.state_box, scenario.control_box), P)
+    else:
+        hw = float(st.heading_weight)
+        weights = (1.0, 1.0) + ((hw,) if n_x >= 3 and hw > 0 else ())
     goal_safe = SafeSet(scenario.state_box, obstacles, 0.0, state_filter, plane=P)
     tree = ReachTree(model, scenario.control_box, safe, goal_safe,
                      control_grid(scenario.control_box, st.grid), steer=st.steer, weights=weights, plane=P)

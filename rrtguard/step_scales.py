@@ -1,0 +1,78 @@
+"""What one model step can change, per state dimension: the scales a system with inertia is measured in.
+
+Plain numpy over a ``ReluMLP`` f~ and the boxes X, U; sampled (seeded, so reproducible), never a bound:
+* ``step_reach``: the largest change |f~(x, u)_d - x_d| over X x U -- the planner's full-state metric
+  (``planning.rrt.metric_weights``) and the custom systems' waypoint popping use it;
+* ``stopping_distance``: how far the plane position runs on while braking as hard as the grid of controls allows,
+  simulated from X's corners -- the planner's default clearance for custom systems;
+* ``control_authority``: how far the control alone moves f~(x, .)_d at a fixed x, the half-width of the interval
+  image of {x} x U (Prop. 2 with a point x), its median over X -- the guard's objective weights use it.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .boxes import Box
+from .model import ReluMLP
+
+__all__ = ["step_reach", "control_authority", "stopping_distance"]
+
+
+def step_reach(model: ReluMLP, state_box: Box, control_box: Box, n: int = 2048) -> np.ndarray:
+    """max |f~(x, u)_d - x_d| per state dimension d over n uniform samples of X x U plus U's corners at X's
+    centre."""
+    rng = np.random.default_rng(0)
+    x, u = state_box.sample(rng, n), control_box.sample(rng, n)
+    corners = control_box.corners()
+    x = np.vstack([x, np.broadcast_to(state_box.center, (len(corners), state_box.dim))])
+    u = np.vstack([u, corners])
+    return np.max(np.abs(model.step(x, u) - x), axis=0)
+
+
+def control_authority(model: ReluMLP, state_box: Box, control_box: Box, n: int = 256) -> np.ndarray:
+    """Median over n sampled states x of the half-width of f~({x} x U)'s interval box, per state dimension (for a
+    linear f~ = A x + B u exactly |B| half_width(U))."""
+    rng = np.random.default_rng(0)
+    x = state_box.sample(rng, n)
+    lo, hi = model.interval_bounds(np.hstack([x, np.broadcast_to(control_box.lower, (n, control_box.dim))]),
+                                   np.hstack([x, np.broadcast_to(control_box.upper, (n, control_box.dim))])).output
+    return np.median((hi - lo) / 2, axis=0)
+
+
+def stopping_distance(model: ReluMLP, state_box: Box, control_box: Box, plane=(0, 1), n: int = 64,
+                      max_steps: int = 200, grid: int = 5) -> float:
+    """How far the plane position runs on while the system brakes: from X's corners and n sampled states, each
+    step applies the grid control (``grid`` per axis, corners included) that moves the plane position least (l2),
+    while each step moves it less than the one before and by at least 5% of the largest one-step reach; the
+    largest total l2 distance.  The
+    double integrator with |a| <= 1, dt = 0.1 from 1 m/s: 0.09 + 0.08 + ... + 0.01 = 0.45 m.  A greedy estimate by
+    simulation of the net, not a bound; the heading of a unicycle, say, does not count (it moves no position)."""
+    rng = np.random.default_rng(0)
+    corners = state_box.corners()
+    corners = corners[rng.permutation(len(corners))[:64]]
+    x = np.vstack([corners, state_box.sample(rng, n)])
+    axes = [np.linspace(lo, hi, grid) for lo, hi in zip(control_box.lower, control_box.upper)]
+    U = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, control_box.dim)
+    P = [int(plane[0]), int(plane[1])]
+    # stopped: a step moves less than 5% of the largest one-step reach (a coarse grid may never reach rest exactly)
+    stop = 0.05 * float(np.max(step_reach(model, state_box, control_box)[P]))
+    total = np.zeros(len(x))
+    prev = np.full(len(x), np.inf)
+    moving = np.ones(len(x), dtype=bool)
+    for _ in range(max_steps):
+        if not moving.any():
+            break
+        xm = x[moving]
+        nxt = model.step(np.repeat(xm, len(U), axis=0), np.tile(U, (len(xm), 1))).reshape(len(xm), len(U), -1)
+        d = np.linalg.norm(nxt[:, :, P] - xm[:, None, P], axis=2)
+        k = np.argmin(d, axis=1)
+        best = d[np.arange(len(xm)), k]
+        idx = np.flatnonzero(moving)
+        # braking is over once a step no longer moves less than the one before (at rest, or a coarse grid
+        # oscillating about rest) or moves less than ``stop``; that step is not counted
+        done = (best >= prev[idx]) | (best < stop)
+        total[idx[~done]] += best[~done]
+        prev[idx] = best
+        x[idx] = np.clip(nxt[np.arange(len(xm)), k], state_box.lower, state_box.upper)
+        moving[idx[done]] = False
+    return float(np.max(total))

@@ -1,0 +1,168 @@
+"""Systems with inertia (issue 17): the double integrator with |a| <= 1 plans with the full-state metric."""
+from __future__ import annotations
+
+import importlib.util
+
+import numpy as np
+import pytest
+from conftest import MAPS, ROOT
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rrtguard.boxes import Box
+from rrtguard.cli import main
+from rrtguard.model import ReluMLP
+from rrtguard.planning.rrt import metric_weights
+from rrtguard.step_scales import control_authority, step_reach, stopping_distance
+from rrtguard.systems import load_scenario, make_platform
+from rrtguard.tracking import RunStatus, track
+
+DI = MAPS / "di_inertia.toml"
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("make_inertia_systems", ROOT / "scripts" / "make_inertia_systems.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_shipped_net_is_the_saturated_double_integrator(seed):
+    mod = _script()
+    net, _ = ReluMLP.load_with_extras(MAPS / "di_inertia.npz")
+    rng = np.random.default_rng(seed)
+    x = rng.uniform([0, 0, -1, -1], [12, 12, 1, 1], (64, 4))
+    u = rng.uniform(-1, 1, (64, 2))
+    np.testing.assert_allclose(net.step(x, u), mod.di_inertia_step(x, u), atol=1e-12, rtol=0)
+    assert np.all(np.abs(net.step(x, u)[:, 2:]) <= 1.0 + 1e-12)   # the speed saturates
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_step_reach_of_a_linear_net(seed):
+    # x+ = A x + B u on a box: the largest change per dimension is |(A - I) x + B u| maximised over corners
+    rng = np.random.default_rng(seed)
+    A, B = np.eye(3) + 0.1 * rng.normal(size=(3, 3)), rng.normal(size=(3, 2))
+    net = ReluMLP([(np.hstack([A, B]), np.zeros(3))])
+    X, U = Box([-1, -2, 0], [1, 2, 3]), Box([-0.5, -1], [0.5, 1])
+    r = step_reach(net, X, U, n=4096)
+    M = np.hstack([A - np.eye(3), B])
+    true_max = np.max(np.abs(np.stack([M @ np.r_[c] for c in Box(np.r_[X.lower, U.lower],
+                                                                   np.r_[X.upper, U.upper]).corners()])), axis=0)
+    assert np.all(r <= true_max + 1e-12) and np.all(r >= 0.5 * true_max)   # a sampled lower estimate
+    np.testing.assert_allclose(control_authority(net, X, U), np.abs(B) @ U.half_width, rtol=1e-12)
+    w = metric_weights(r, (0, 1))
+    assert w[:2] == (1.0, 1.0) and np.isclose(w[2], max(r[0], r[1]) / r[2])
+
+
+def test_double_integrator_with_inertia_plans_in_budget():
+    sc = load_scenario(DI)
+    p = make_platform(sc)
+    st_ = p.planner_settings
+    assert sc.planner == {} and st_.metric == "full"        # no [planner] table: defaults from the system
+    r = p.plan(seed=0, max_nodes=20_000, time_limit=120.0)  # the budget is in nodes (no timed test)
+    assert r.solved and r.n_nodes < 20_000
+    # consecutive nodes of the path are one model step apart under the edge's control
+    path = r.path
+    u = r.controls[path[1:] - 1]                            # edge k ends at node k (edges in node order)
+    np.testing.assert_array_equal(r.edges[path[1:] - 1, 1], path[1:])
+    np.testing.assert_allclose(p.model.step(r.nodes[path[:-1]], u), r.nodes[path[1:]], atol=1e-12, rtol=0)
+    assert np.all(sc.control_box.contains(u))
+    # inside the safe set: in X, every node off every obstacle grown by the clearance (the goal node: by 0)
+    assert np.all(sc.state_box.contains(r.nodes))
+    c = st_.clearance
+    for k in path[1:-1]:
+        for o in sc.obstacles:
+            assert not Box(o.lower - c, o.upper + c).contains(r.nodes[k, :2])
+    assert not any(o.contains(r.nodes[path[-1], :2]) for o in sc.obstacles)
+    assert np.abs(r.nodes[path[-1], :2] - sc.goal).sum() <= st_.goal_tolerance
+    assert np.allclose(r.nodes[0], sc.start) and np.all(r.nodes[0, 2:] == 0)   # from rest
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_reached_means_the_true_state_is_within_the_tolerance(seed):
+    # any certified box holding the true state: reached only when the true state is within goal_tolerance (l1,
+    # plane units) of the goal; a box that merely touches the tolerance region is not reached
+    p = make_platform(load_scenario(DI))
+    goal, tol = p.scenario.goal, p.policy.goal_tolerance
+    assert tol == p.planner_settings.goal_tolerance
+    rng = np.random.default_rng(seed)
+    x = np.r_[goal + rng.uniform(-2 * tol, 2 * tol, 2), rng.uniform(-1, 1, 2)]       # the true state
+    box = Box(x - rng.uniform(0, tol, 4), x + rng.uniform(0, tol, 4))
+    if p.goal_reached(box):
+        assert np.abs(x[:2] - goal).sum() <= tol
+    far = np.r_[goal + np.array([1.5 * tol, 0.0]), 0.0, 0.0]                         # stopped short by 0.5 tol
+    near_corner = Box(far - np.array([0.6 * tol, 0, 0, 0]), far + 0.01)              # touches the region only
+    assert near_corner.contains(far) and near_corner.project([0, 1]).distance_l1(goal) <= tol
+    assert not p.goal_reached(near_corner)
+    assert p.goal_reached(Box(np.r_[goal - 0.1 * tol, -1, -1], np.r_[goal + 0.1 * tol, 1, 1]))
+
+
+@pytest.mark.parametrize("tol", [0.1, 0.3])
+def test_goal_tolerance_sets_reached_and_the_true_final_state_obeys_it(tmp_path, tol):
+    text = (MAPS / "double_integrator.toml").read_text().replace('file  = "double_integrator.npz"',
+                                                                  f'file  = "{MAPS / "double_integrator.npz"}"')
+    m = tmp_path / "di.toml"
+    m.write_text(text + f"\n[planner]\ngoal_tolerance = {tol}\n")
+    p = make_platform(load_scenario(m))
+    assert p.policy.goal_tolerance == tol == p.planner_settings.goal_tolerance
+    r = p.plan(seed=1)
+    tr = track(p, r.reference, seed=1, max_steps=400, disturbance="corners")
+    assert tr.status == RunStatus.REACHED, tr.message
+    x_final = tr.records[-1].x_next
+    assert np.abs(np.asarray(x_final)[:2] - p.scenario.goal).sum() <= tol         # the true state, not the box
+    # one step earlier the run had not reached: the whole box was not yet within the tolerance
+    prev = tr.records[-2]
+    assert not p.goal_reached(Box(prev.box_lower, prev.box_upper))
+
+
+def test_a_goal_tolerance_no_certified_box_can_meet_is_bad_input(tmp_path, capsys):
+    text = (MAPS / "di_inertia.toml").read_text().replace('file  = "di_inertia.npz"',
+                                                          f'file  = "{MAPS / "di_inertia.npz"}"')
+    m = tmp_path / "di.toml"
+    m.write_text(text + "\n[planner]\ngoal_tolerance = 0.003\n")   # eps_x = 0.002 on each plane dim: 0.004
+    out = tmp_path / "out"
+    assert main(["--quiet", "plan-and-track", str(m), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "[planner] goal_tolerance" in err and str(m) in err, err
+    assert not out.exists()
+
+
+def test_stopping_distance_and_derived_defaults():
+    # the double integrator with |a| <= 1, dt = 0.1, |v| <= 1: from full speed on both axes v+ = 0.9, 0.8, ..., 0:
+    # sqrt(2) (0.09 + ... + 0.01) = sqrt(2) 0.45 on the way
+    p = make_platform(load_scenario(DI))
+    sc = p.scenario
+    assert abs(stopping_distance(p.model, sc.state_box, sc.control_box) - np.sqrt(2) * 0.45) < 1e-9
+    assert abs(p.planner_settings.clearance - np.sqrt(2) * 0.45) < 1e-9   # the clearance leaves room to brake
+    assert np.allclose(p.weights, [1, 1, 0.04, 0.04])               # control authority: 0.4 * 0.01 / 0.1
+    np.testing.assert_allclose(p.policy.pop_tolerance, [0.05, 0.05])   # half a step at full speed
+    # the bundled double integrator (|a| <= 10) stops within one step: its defaults stay as they were
+    old = make_platform(load_scenario(MAPS / "double_integrator.toml"))
+    assert np.isclose(old.planner_settings.clearance, 0.1) and np.allclose(old.weights, [1, 1, 0.02, 0.02])
+
+
+def test_state_names_label_plots_and_set_the_aspect(tmp_path):
+    p = make_platform(load_scenario(DI))
+    assert p.plane_labels == ("p_x (m)", "p_y (m)") and p.control_names == ("a_x (m/s^2)", "a_y (m/s^2)")
+    assert p.equal_aspect
+    # a plane of two different units (position and velocity): no equal aspect
+    text = DI.read_text().replace('file  = "di_inertia.npz"', f'file  = "{MAPS / "di_inertia.npz"}"')
+    m = tmp_path / "pv.toml"
+    walls = text[text.index("[[obstacles]]"):]
+    m.write_text(text.replace(walls, "").replace("plane = [0, 1]", "plane = [0, 2]")
+                 .replace("goal  = [11.0, 10.0]", "goal  = [11.0, 0.5]"))
+    q = make_platform(load_scenario(m))
+    assert q.plane_labels == ("p_x (m)", "v_x (m/s)") and not q.equal_aspect
+    from rrtguard.plotting import new_axes
+
+    fig, ax = new_axes(q)
+    assert ax.get_xlabel() == "p_x (m)" and ax.get_ylabel() == "v_x (m/s)" and ax.get_aspect() != 1.0
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace('state_names   = ["p_x (m)", "p_y (m)", "v_x (m/s)", "v_y (m/s)"]',
+                                'state_names = ["p_x", "p_y"]'))
+    with pytest.raises(ValueError, match=r"\[model\] state_names: expected 4 strings"):
+        load_scenario(bad)
