@@ -26,6 +26,7 @@ import numpy as np
 from rrtguard import Box, ReluMLP, SafetyGuard
 from rrtguard.control.invariant import InvariantSet
 from rrtguard.gym import SafetyFilterWrapper
+from rrtguard.io import load_model_with_extras
 
 X = Box([-1.2, -4.0], [1.2, 4.0])          # (phi, thdot)
 U = Box([-2.0], [2.0])
@@ -80,7 +81,7 @@ def held_out_eps_x(model: ReluMLP, n: int = 50_000, factor: float = 1.5, seed: i
 
 def load_model(retrain: bool = False) -> tuple[ReluMLP, np.ndarray]:
     if MODEL_FILE.exists() and not retrain:
-        model, extras = ReluMLP.load_with_extras(MODEL_FILE)
+        model, extras = load_model_with_extras(MODEL_FILE)
         return model, np.asarray(extras["eps_x"], float)
     model = train()
     eps_x = held_out_eps_x(model)

@@ -31,7 +31,12 @@ __all__ = ["load_model", "load_model_with_extras", "load_npz", "model_eps_x", "s
 SUFFIXES = (".npz", ".pt", ".pth", ".onnx")
 _ONNX_OPS = ("Gemm", "MatMul", "Add", "Relu", "Identity", "Flatten", "Reshape", "Constant")
 #: the arrays an .npz model file may hold besides W0, b0, W1, b1, ... (what ``save_car_model`` writes)
-EXTRAS = ("eps_x", "eps_x_empirical_train", "eps_x_empirical_test")
+EXTRAS = ("eps_x", "eps_x_empirical_train", "eps_x_empirical_test",
+          # ``rrtguard fit``: the held-out and training maxima, the safety factor and how eps_x was obtained
+          "eps_x_val_max", "eps_x_train_max", "eps_x_safety_factor", "eps_x_method")
+#: extras that are text (one short string), not numbers
+TEXT_EXTRAS = ("eps_x_method",)
+_MAX_TEXT = 4096
 #: numbers an .npz model file may hold in all (its headers are read and checked before any array is
 #: allocated): 5e7 float64 = 400 MB, some 7000 x 7000 weights, far beyond what the MILP guard can use
 MAX_ENTRIES = 50_000_000
@@ -139,6 +144,10 @@ def _npz_headers(zf: zipfile.ZipFile, path: Path) -> dict[str, tuple]:
                                    np.lib.format.read_array_header_2_0(f))
             except ValueError as exc:
                 raise ValueError(f"{path}: array {name!r} has a malformed header ({_short(exc)})") from None
+        n_chars = int(np.prod(shape, dtype=object)) * dtype.itemsize
+        if name in TEXT_EXTRAS and dtype.kind == "U" and n_chars <= _MAX_TEXT:
+            out[name] = (shape, dtype)
+            continue
         if dtype.kind not in "fiu" or dtype.fields is not None:
             what = {"c": "complex numbers (a network's weights are real)", "O": "Python objects",
                     "U": "text", "S": "bytes", "b": "booleans"}.get(dtype.kind, f"dtype {dtype}")

@@ -7,7 +7,7 @@ import pytest
 import rrtguard
 from rrtguard.boxes import Box
 from rrtguard.cli import main
-from rrtguard.model import ReluMLP
+from rrtguard.io import load_model_with_extras
 
 DT = 0.1
 X = Box([-1.0, -1.0, -1.0, -1.0], [4.0, 1.5, 1.0, 1.0])
@@ -57,7 +57,7 @@ def test_cli_fit_writes_the_model_with_eps_x_and_its_method(tmp_path, capsys):
     out = tmp_path / "m.npz"
     assert main(["--quiet", "fit", str(data), "--hidden", "6", "--out", str(out), "--val-frac", "0.25",
                  "--steps", "50"]) == 0
-    model, extras = ReluMLP.load_with_extras(out)
+    model, extras = load_model_with_extras(out)
     assert model.n_in == 6 and model.n_out == 4
     assert extras["eps_x"].shape == (4,) and np.all(extras["eps_x"] > 0)
     np.testing.assert_allclose(extras["eps_x"], 2.0 * extras["eps_x_val_max"])

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from rrtguard.boxes import Box
 from rrtguard.cli import main
+from rrtguard.io import load_model_with_extras
 from rrtguard.model import ReluMLP
 from rrtguard.planning.rrt import metric_weights
 from rrtguard.step_scales import control_authority, step_reach, stopping_distance
@@ -31,7 +32,7 @@ def _script():
 @given(st.integers(0, 2**31 - 1))
 def test_shipped_net_is_the_saturated_double_integrator(seed):
     mod = _script()
-    net, _ = ReluMLP.load_with_extras(MAPS / "di_inertia.npz")
+    net, _ = load_model_with_extras(MAPS / "di_inertia.npz")
     rng = np.random.default_rng(seed)
     x = rng.uniform([0, 0, -1, -1], [12, 12, 1, 1], (64, 4))
     u = rng.uniform(-1, 1, (64, 2))
