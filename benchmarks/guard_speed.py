@@ -16,7 +16,9 @@ the model's next state):
 
 ``cvxpy`` rows: the fast encoding through the cvxpy backend (DPP Parameters, built once), <= 50 steps.
 ``paper`` is the paper's encoding as printed (pre-bounds over X x U, 3 binaries per neuron, every obstacle
-in the MILP: prefilter off).  Columns: median / p90 in ms; ratio = paper median / fast median;
+in the MILP: prefilter off), run at each named HiGHS search setting (``highs_backend.SEARCHES``: ours, the
+lean search with presolve on, HiGHS's defaults); its best median is the one compared (printed: which won).
+Columns: median / p90 in ms; ratio = paper median / fast median;
 max |dobj| = largest objective difference between the encodings over the steps both solved.
 
 ``horizon`` rows: the car cases (``car``, ``shipped``) with the fast encoding at horizons 1, 3, 5, 10 on the
@@ -40,6 +42,8 @@ sys.path.insert(0, str(ROOT))
 
 from rrtguard import Box, ReluMLP, SafetyGuard  # noqa: E402
 from rrtguard.control.certificate import certify  # noqa: E402
+from rrtguard.control.highs_backend import SEARCHES, HighsBackend  # noqa: E402
+from rrtguard.control.solver import TOL  # noqa: E402
 from rrtguard.model import robot_net  # noqa: E402
 
 
@@ -155,10 +159,12 @@ def shipped_case(rng, n_steps):
     return case
 
 
-def run(case, encoding, prefilter=True, time_limit=None, max_steps=None, backend="highs", horizon=1):
+def run(case, encoding, prefilter=True, time_limit=None, max_steps=None, backend="highs", horizon=1, search="ours"):
     g = SafetyGuard(case["model"], case["X"], case["U"], case["eps_x"], case["eps_u"], case["obstacles"],
                     encoding=encoding, weights=case["weights"], prefilter=prefilter, time_limit=time_limit,
                     backend=backend, horizon=horizon)
+    if search != "ours":  # another named HiGHS search setting (the baseline gets its best one)
+        g._backend = g._filter_backend = HighsBackend(time_limit, TOL, search)
     rows = []
     for y, ey, xr in case["steps"][:max_steps]:
         r = g.solve(y, ey, xr)
@@ -170,7 +176,7 @@ def pct(v, q):
     return float(np.percentile(v, q)) if len(v) else float("nan")
 
 
-def summarize(name, enc, g, rows):
+def summarize(name, enc, g, rows, search=""):
     st = [str(r[0]) for r in rows]
     tot = np.array([r[3] for r in rows])
     ov = np.array([r[4] for r in rows])
@@ -179,7 +185,7 @@ def summarize(name, enc, g, rows):
     counts = {s: st.count(s) for s in sorted(set(st))}
     print(f"{name:<10} {enc:<6} {len(rows):>5} {int(np.median(nb)):>5}/{int(nb.max()):<5} {g.build_ms:>8.1f} "
           f"{np.median(tot):>8.2f} {pct(tot, 90):>8.2f} {tot.max():>8.2f} {np.median(ov):>7.2f} {pct(ov, 90):>7.2f} "
-          f"{np.median(hs):>7.2f} {pct(hs, 90):>7.2f}  {counts}")
+          f"{np.median(hs):>7.2f} {pct(hs, 90):>7.2f}  {counts}" + (f"  [{search}]" if search else ""))
     return np.median(tot)
 
 
@@ -258,8 +264,14 @@ def main(argv=None):
         if k == 0:
             summary.append((name, m_fast, None, None, case["paper_s"]))
             continue
-        g_pap, pap = run(case, "paper", prefilter=False, time_limit=tl, max_steps=k)
-        m_pap = summarize(name, "paper", g_pap, pap)
+        best = None
+        for search in SEARCHES:  # the paper's encoding at each HiGHS search setting; its best one counts
+            g_pap, rows = run(case, "paper", prefilter=False, time_limit=tl, max_steps=k, search=search)
+            m = summarize(name, "paper", g_pap, rows, search)
+            if best is None or m < best[0]:
+                best = (m, rows, search)
+        m_pap, pap, won = best
+        print(f"{'':<10} paper's best search: {won}")
         pairs = list(zip(fast, pap, strict=False))  # the paper may run fewer steps
         diffs = [abs(f[1] - p[1]) for f, p in pairs if f[0] == p[0] == "optimal"]
         mismatch = sum(1 for f, p in pairs if p[0] in ("optimal", "infeasible") and f[0] != p[0])

@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .highs_backend import SolveOutcome, highs_options
+from .highs_backend import highs_options
+from .solver import SolveOutcome
 
 __all__ = ["CvxpyBackend"]
 
@@ -74,7 +75,8 @@ class CvxpyBackend:
         return (d.n_col == n_col and d.n_row == n_row and np.array_equal(d.indptr, indptr)
                 and np.array_equal(d.indices, indices) and np.array_equal(d.param, param))
 
-    def solve(self, d) -> SolveOutcome:
+    def solve(self, d, hint=None) -> SolveOutcome:
+        """``hint`` is ignored (cvxpy passes no MIP start to HiGHS)."""
         cp = self.cp
         if not self.matches(d):  # pragma: no cover - the guard rebuilds before the layout can change
             raise RuntimeError("MILP layout changed since the cvxpy problem was built")

@@ -31,11 +31,12 @@ from .formulation import ENCODINGS, MilpSpec, StageData, StepData, assemble
 from .layout_cache import LayoutCache
 from .reach import Reach
 from .result import GuardResult, GuardStatus, describe_exception
+from .solver import TOL
 
 __all__ = ["SafetyGuard", "GuardResult", "GuardStatus", "BACKENDS"]
 
 BACKENDS = ("highs", "cvxpy")
-_TOL = 1e-9          # HiGHS primal/MIP feasibility and integrality tolerance
+_TOL = TOL           # primal/MIP feasibility and integrality tolerance (solver.TOL)
 _MAX_LAYOUTS = 256   # compact layouts kept per guard (``layout_cache``)
 _NO_CAND = np.zeros(0, dtype=np.int64)
 

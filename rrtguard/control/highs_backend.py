@@ -2,7 +2,8 @@
 
 Passing the arrays costs microseconds; it avoids the per-step canonicalisation of a modelling layer.
 Exact zeros are dropped (HiGHS rejects explicit zeros); the model is otherwise identical to the one
-the cvxpy backend builds from the same ``MilpData``.
+the cvxpy backend builds from the same ``MilpData``.  Implements ``solver.MilpBackend``: a ``hint`` is
+passed as a MIP start (``setSolution``).
 """
 from __future__ import annotations
 
@@ -11,8 +12,9 @@ import time
 import numpy as np
 
 from .milp import drop_entries
+from .solver import MIP_ABS_GAP, SolveOutcome
 
-__all__ = ["HighsBackend", "SolveOutcome", "highs_options"]
+__all__ = ["HighsBackend", "SolveOutcome", "highs_options", "SEARCHES"]
 
 
 # Search settings only (never tolerances): they change how fast HiGHS proves the optimum, not which one.
@@ -46,6 +48,12 @@ SMALL_MAX_BINARIES = 6
 # is re-checked once with the other presolve setting.
 
 
+# Named search settings for benchmarks (``HighsBackend(search=...)``): "ours" picks by free binaries as
+# above; "lean+presolve" is the lean search with presolve on ("choose"); "defaults" is HiGHS's own.
+SEARCHES = {"ours": None, "lean+presolve": {**LEAN_SEARCH, "presolve": "choose"},
+            "defaults": {**BASE_SEARCH, "mip_heuristic_run_feasibility_jump": True}}
+
+
 def search_options(n_binaries: int) -> dict:
     return BASE_SEARCH if n_binaries <= SMALL_MAX_BINARIES else LEAN_SEARCH
 
@@ -54,18 +62,11 @@ def highs_options(time_limit: float | None, tol: float, n_binaries: int = 10**9)
     """Tight tolerances (the certificate margin argument needs them), a zero relative gap (exact optimum)
     and the search settings for ``n_binaries`` free binaries."""
     opts = {"mip_feasibility_tolerance": tol, "primal_feasibility_tolerance": tol,
-            "dual_feasibility_tolerance": tol, "mip_rel_gap": 0.0, "mip_abs_gap": 1e-10, "threads": 1,
+            "dual_feasibility_tolerance": tol, "mip_rel_gap": 0.0, "mip_abs_gap": MIP_ABS_GAP, "threads": 1,
             **search_options(n_binaries)}
     if time_limit is not None:
         opts["time_limit"] = float(time_limit)
     return opts
-
-
-class SolveOutcome:
-    __slots__ = ("status", "z", "objective", "solver_ms", "message")
-
-    def __init__(self, status, z=None, objective=None, solver_ms=0.0, message=""):
-        self.status, self.z, self.objective, self.solver_ms, self.message = status, z, objective, solver_ms, message
 
 
 def _new_highs(highspy):
@@ -86,10 +87,14 @@ def _new_highs(highspy):
 
 
 class HighsBackend:
+    """``search``: a name in ``SEARCHES`` ("ours", the default, picks by the number of free binaries)."""
 
-    def __init__(self, time_limit: float | None, tol: float):
+    def __init__(self, time_limit: float | None, tol: float, search: str = "ours"):
         import highspy
 
+        if search not in SEARCHES:
+            raise ValueError(f"HighsBackend: search must be one of {tuple(SEARCHES)}, got {search!r}")
+        self.fixed_search = SEARCHES[search]
         self._hp = highspy
         self.h = _new_highs(highspy)
         self.h.setOptionValue("output_flag", False)
@@ -100,7 +105,7 @@ class HighsBackend:
         self._infeasible = (highspy.HighsModelStatus.kInfeasible,)
         self._maybe_inf = highspy.HighsModelStatus.kUnboundedOrInfeasible
 
-    def solve(self, d) -> SolveOutcome:
+    def solve(self, d, hint=None) -> SolveOutcome:
         hp = self._hp
         h = self.h
         d = drop_entries(d)
@@ -108,7 +113,7 @@ class HighsBackend:
         integrality = d.integer.astype(np.int32)
         args = (int(d.n_col), int(d.n_row), int(values.size), 2, 1, 0.0, d.c, d.col_lo, d.col_hi, d.row_lo,
                 d.row_hi, indptr[:-1].astype(np.int32), indices.astype(np.int32), values)
-        search = search_options(d.n_free_binaries())
+        search = self.fixed_search or search_options(d.n_free_binaries())
         if search is not self._search:
             for k, v in search.items():
                 h.setOptionValue(k, v)
@@ -117,6 +122,9 @@ class HighsBackend:
         st = h.passModel(*args, integrality)
         if st == hp.HighsStatus.kError:
             return SolveOutcome("error", message="HiGHS rejected the model")
+        if hint is not None:  # a MIP start: HiGHS completes and checks it, and ignores it if infeasible
+            cols, vals = hint
+            h.setSolution(int(np.size(cols)), np.asarray(cols, np.int32), np.asarray(vals, np.float64))
         t0 = time.perf_counter()
         h.run()
         ms = h.getModelStatus()
