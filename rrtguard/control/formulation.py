@@ -100,7 +100,8 @@ class StepData:
 
 # --- input box, eq. mip_input_u (Prop. 1): u~ clipped into U, widened by eps_u -------------------------
 def _clip_block(B: Builder, spec: MilpSpec):
-    """Columns u, a0u, b0u and the clip rows a0u = max(u_lo, u - eps), b0u = min(u_hi, u + eps)."""
+    """Columns u, a0u, b0u and the clip rows a0u = max(u_lo, u - eps), b0u = min(u_hi, u + eps); returns those
+    columns and the clip binaries (da: a0u = u_lo, db: b0u = u_hi)."""
     paper = spec.encoding == "paper"
     u_lo, u_hi, eps_u, n_u = spec.u_lo, spec.u_hi, spec.eps_u, spec.n_u
     u = B.var(u_lo, u_hi)
@@ -130,7 +131,7 @@ def _clip_block(B: Builder, spec: MilpSpec):
         B.rows(ci(b0u[j], u[j]), cs(1.0, -s_a), GE, u_lo[j] + eps_u[j] - s_a * u_lo[j])
         j2 = np.flatnonzero(w > 2 * eps_u)
         B.rows(ci(da[j2], db[j2]), _ROW_PP, LE, 1.0)
-    return u, a0u, b0u
+    return u, a0u, b0u, da, db
 
 
 # --- affine rows, eq. mip_struct_linear / mip_struct_out ------------------------------------------------
@@ -383,10 +384,12 @@ def assemble(spec: MilpSpec, step: StepData) -> MilpData:
     if len(step.stages) != spec.horizon:
         raise ValueError(f"assemble: step has {len(step.stages)} stages, the spec's horizon is {spec.horizon}")
     B = Builder(step)
-    us, xls, xhs, lams = [], [], [], []
+    us, xls, xhs, lams, das, dbs = [], [], [], [], [], []
     lo_x = hi_x = np.zeros(0, dtype=np.int64)  # stage 0: the state part of the input is constant
     for i in range(spec.horizon):
-        u, a0u, b0u = _clip_block(B, spec)
+        u, a0u, b0u, da, db = _clip_block(B, spec)
+        das.append(da)
+        dbs.append(db)
         W, bias, lo, hi, const = _network(B, spec, i, np.r_[lo_x, a0u], np.r_[hi_x, b0u], const=i == 0)
         x_lo, x_hi = _output_block(B, spec, i, W, bias, lo, hi, const)
         _obstacle_block(B, spec, i, x_lo, x_hi)
@@ -404,4 +407,5 @@ def assemble(spec: MilpSpec, step: StepData) -> MilpData:
             c[lam] = spec.weights * sw[i] if spec.horizon > 1 else spec.weights
     else:
         c[t] = spec.u_weights
-    return B.finish(c, {"u": np.stack(us), "x_lo": np.stack(xls), "x_hi": np.stack(xhs)})
+    return B.finish(c, {"u": np.stack(us), "x_lo": np.stack(xls), "x_hi": np.stack(xhs), "clip_lo": np.stack(das),
+                        "clip_hi": np.stack(dbs)})

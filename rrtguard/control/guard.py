@@ -32,10 +32,11 @@ from .layout_cache import LayoutCache
 from .reach import Reach
 from .result import GuardResult, GuardStatus, describe_exception
 from .solver import TOL
+from .trust import control_regions, plan_hint, restrict_controls
 
 __all__ = ["SafetyGuard", "GuardResult", "GuardStatus", "BACKENDS"]
 
-BACKENDS = ("highs", "cvxpy")
+BACKENDS = ("highs", "cvxpy", "bnb")
 _TOL = TOL           # primal/MIP feasibility and integrality tolerance (solver.TOL)
 _MAX_LAYOUTS = 256   # compact layouts kept per guard (``layout_cache``)
 _NO_CAND = np.zeros(0, dtype=np.int64)
@@ -102,11 +103,12 @@ class SafetyGuard:
         self.n_slots = n_obs if not prefilter else (min(n_obs, 8) if n_slots is None else int(n_slots))
         # highspy takes a fresh model each step, so it may drop stable neurons; cvxpy needs a fixed layout
         self._spec = MilpSpec(model, control_box.lower, control_box.upper, self.eps_x, self.eps_u, self.weights,
-                              encoding, compact=backend == "highs",
+                              encoding, compact=backend != "cvxpy",
                               fixed_pre=glob.pre[:-1] if encoding == "paper" else None, horizon=self.horizon)
         self._fspec = None
         self._layouts = LayoutCache(_MAX_LAYOUTS)
         self._backend = None
+        self.mip_start = False  # a hint as HiGHS MIP start (measured slower: HiGHS completes it by a sub-MIP)
         self._make_backend(self.n_slots)
         self.build_ms = (time.perf_counter() - t0) * 1e3
 
@@ -144,7 +146,13 @@ class SafetyGuard:
         """The solver backend; for cvxpy a DPP problem on the fixed layout with ``n_slots`` obstacle slots
         (the filter's problem is built on its first use)."""
         self.n_slots = n_slots
-        if self.backend_name == "highs":
+        if self.backend_name == "bnb":
+            from .bnb_backend import BnbBackend
+
+            if self._backend is None:
+                self._backend = BnbBackend(self.time_limit, _TOL)
+            self._filter_backend = self._backend
+        elif self.backend_name == "highs":
             from .highs_backend import HighsBackend
 
             if self._backend is None:
@@ -208,13 +216,13 @@ class SafetyGuard:
                           f"(y[{j}] = {yv[j]}, eps_y[{j}] = {ey[j]})")
         return (a0x, b0x), ""
 
-    def _reach_stages(self, a0x, b0x):
-        """Per stage i: (pre-bounds, R_i, candidate obstacles), R_{i+1} from (R_i cap X shrunk) x U; or an
-        error message when every reachable box of some stage leaves X."""
+    def _reach_stages(self, a0x, b0x, u_in=None):
+        """Per stage i: (pre-bounds, R_i, candidate obstacles), R_{i+1} from (R_i cap X shrunk) x U (or x the
+        stage's trust region ``u_in``); or an error message when every reachable box of some stage leaves X."""
         out = []
         lo, hi = a0x, b0x
         for i in range(self.horizon):
-            pre, r_lo, r_hi = self._reach.bounds(lo, hi)
+            pre, r_lo, r_hi = self._reach.bounds(lo, hi, None if u_in is None else (u_in[0][i], u_in[1][i]))
             lo, hi = np.maximum(self._xs_lo, r_lo), np.minimum(self._xs_hi, r_hi)
             # paper: the MILP proves the last stage infeasible itself; an empty box cannot be propagated
             if np.any(lo > hi) and (self.encoding != "paper" or i < self.horizon - 1):
@@ -223,10 +231,10 @@ class SafetyGuard:
             out.append((pre, r_lo, r_hi, self._reach.candidates(r_lo, r_hi)))
         return out, ""
 
-    def _build_step(self, a0x, b0x, x_refs, u_nom):
+    def _build_step(self, a0x, b0x, x_refs, u_nom, u_in=None):
         """(the step's data: reachable boxes, prefiltered obstacles; the number of obstacles in the MILP;
         "") or (None, 0, why every control is infeasible)."""
-        stages, msg = self._reach_stages(a0x, b0x)
+        stages, msg = self._reach_stages(a0x, b0x, u_in)
         if stages is None:
             return None, 0, msg
         n_cand = max(s[3].size for s in stages)
@@ -256,15 +264,32 @@ class SafetyGuard:
         xr = as_vector(x_ref, "guard.solve: x_ref", self.n_x)
         return np.broadcast_to(xr, (self.horizon, self.n_x))
 
-    def solve(self, y, eps_y, x_ref) -> GuardResult:
+    def solve(self, y, eps_y, x_ref, *, hint=None, trust=None) -> GuardResult:
         """One guard step; bad input raises ValueError, solver trouble gives status "error" (never raises).
 
         x_ref: the reference of B_1, shape (n_x,) (then used for every predicted box) or one per box,
-        shape (horizon, n_x)."""
+        shape (horizon, n_x).
+        hint: controls to start from (1 to N rows, e.g. the last plan shifted, ``trust.shifted_plan``),
+        given to the solver as a MIP start: the optimum is unchanged.
+        trust: with a hint, a half-width per control dimension (or one for all): first the MILP restricted
+        to u_i in hint_i +- trust (``trust``: much faster at long horizons, but a restriction that can miss
+        the optimum; its result says so in ``message``), then the full MILP when that gives no certified
+        control."""
         t0 = time.perf_counter()
         yv = as_vector(y, "guard.solve: y (measurement)", self.n_x)
         ey = as_vector(eps_y, "guard.solve: eps_y", self.n_x, nonneg=True)
-        return self._run(t0, yv, ey, self._x_refs(x_ref), None)
+        x_refs = self._x_refs(x_ref)
+        if hint is None:
+            if trust is not None:
+                raise ValueError("guard.solve: trust needs a hint (the controls to centre the trust region on)")
+            return self._run(t0, yv, ey, x_refs, None)
+        H = plan_hint(hint, self.horizon, self.control_box, "guard.solve: hint")
+        if trust is not None:
+            d = np.broadcast_to(as_vector(trust, "guard.solve: trust", None, nonneg=True), (self.n_u,))
+            r = self._run(t0, yv, ey, x_refs, None, H, control_regions(self.control_box, self.eps_u, H, d))
+            if r.ok:
+                return dataclasses.replace(r, message="optimal within the trust region around the hint")
+        return self._run(t0, yv, ey, x_refs, None, H)
 
     def filter(self, y, eps_y, u_nominal) -> GuardResult:
         """The certified control whose first entry u_k is closest to ``u_nominal`` (weighted l1, weights
@@ -316,19 +341,23 @@ class SafetyGuard:
             self._filter_backend = self._cvxpy_backend(self._filter_spec())
         return self._filter_backend if filtering else self._backend
 
-    def _run(self, t0, yv, ey, x_refs, u_nom) -> GuardResult:
+    def _run(self, t0, yv, ey, x_refs, u_nom, hint=None, regions=None) -> GuardResult:
         meas, msg = self._measured_box(yv, ey)
         if meas is None:
             return self._fail("infeasible", msg, t0)
         n_obs = 0
         try:
-            step, n_obs, msg = self._build_step(*meas, x_refs, u_nom)
+            step, n_obs, msg = self._build_step(*meas, x_refs, u_nom, None if regions is None else regions[2:])
             if step is None:
                 return self._fail("infeasible", msg, t0)
             spec = self._spec if u_nom is None else self._filter_spec()
             data = self._assemble(spec, step)
+            if regions is not None:
+                U = self.control_box
+                data = restrict_controls(data, regions[0], regions[1], U.lower, U.upper, self.eps_u)
             n_bin = data.n_free_binaries()
-            out = self._solver_for(u_nom is not None).solve(data)
+            start = None if hint is None or not self.mip_start else (data.cols["u"].reshape(-1), hint.reshape(-1))
+            out = self._solver_for(u_nom is not None).solve(data, start)
         except Exception as exc:  # never raise mid-run on solver or modelling trouble
             return self._fail("error", f"guard MILP failed: {describe_exception(exc)}", t0, n_obs=n_obs)
         if out.status != "optimal":

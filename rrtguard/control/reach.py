@@ -30,8 +30,12 @@ class Reach:
 
             self.tree = shapely.STRtree(shapely.box(og_lo[:, 0], og_lo[:, 1], og_hi[:, 0], og_hi[:, 1]))
 
-    def bounds(self, a0x, b0x):
+    def bounds(self, a0x, b0x, u_in=None):
         """Pre-bounds and the reachable box R over [a0x, b0x] x U (outward rounded): (pre, r_lo, r_hi).
+
+        ``u_in``: (lo, hi), a box inside U holding every control box the MILP can choose (a trust region,
+        ``trust.control_regions``); the bounds are then over [a0x, b0x] x u_in, valid for those control
+        boxes by the same monotonicity, and no cells are cut (the region is already small).
 
         With two or more hidden layers U is also cut into a grid of cells, each grown by 2 eps_u so that every
         admissible control box (width <= 2 eps_u, inside U) lies inside one grown cell; interval propagation
@@ -40,9 +44,10 @@ class Reach:
         The intersection with the plain bounds is then valid as well.
         """
         U = self.control_box
-        lb = self.model.interval_bounds(np.concatenate([a0x, U.lower]), np.concatenate([b0x, U.upper]), outward=True)
+        ulo, uhi = (U.lower, U.upper) if u_in is None else u_in
+        lb = self.model.interval_bounds(np.concatenate([a0x, ulo]), np.concatenate([b0x, uhi]), outward=True)
         pre = lb.pre
-        if self._cells is not None:
+        if self._cells is not None and u_in is None:
             c_lo, c_hi = self._cells
             k = c_lo.shape[0]
             cb = self.model.interval_bounds(np.hstack([np.tile(a0x, (k, 1)), c_lo]),
