@@ -159,6 +159,39 @@ def shipped_case(rng, n_steps):
     return case
 
 
+def pendulum_net(rng, hidden=(16, 16), dt=0.05) -> ReluMLP:
+    """A plain 3-16-16-2 ReLU MLP of a pendulum x+ = (theta + dt omega, omega + dt (u - 9.81 sin theta)):
+    random hidden layers (weights N(0, 1/fan_in) on inputs scaled to [-1, 1]), the output layer fitted by
+    least squares to the true step on samples of X x U (random features, no training loop)."""
+    h1, h2 = hidden
+    S = np.diag([1 / np.pi, 1 / 8, 1 / 2])
+    W1 = rng.normal(0, 1 / np.sqrt(3), (h1, 3)) @ S
+    b1 = rng.normal(0, 0.5, h1)
+    W2 = rng.normal(0, 1 / np.sqrt(h1), (h2, h1))
+    b2 = rng.normal(0, 0.5, h2)
+    z = rng.uniform([-np.pi, -8, -2], [np.pi, 8, 2], (4000, 3))
+    f = np.c_[z[:, 0] + dt * z[:, 1], z[:, 1] + dt * (z[:, 2] - 9.81 * np.sin(z[:, 0]))]
+    H = np.maximum(np.maximum(z @ W1.T + b1, 0) @ W2.T + b2, 0)
+    coef = np.linalg.lstsq(np.c_[H, np.ones(len(H))], f, rcond=None)[0]
+    return ReluMLP([(W1, b1), (W2, b2), (coef[:-1].T, coef[-1])], name="pendulum 3-16-16-2")
+
+
+def pendulum_case(rng, n_steps):
+    """The pendulum MLP on X = [-pi, pi] x [-8, 8], U = [-2, 2], eps 0.01, 6 box obstacles in (theta, omega)."""
+    model = pendulum_net(rng)
+    X, U = Box([-np.pi, -8], [np.pi, 8]), Box([-2.0], [2.0])
+    obstacles = [Box(c - r, c + r) for c, r in
+                 ((rng.uniform([-2.8, -7], [2.8, 7]), rng.uniform([0.1, 0.3], [0.3, 1.0])) for _ in range(6))]
+    steps = []
+    while len(steps) < n_steps:
+        y = rng.uniform([-2.5, -6], [2.5, 6])
+        if any(not Box(y - 0.3, y + 0.3).is_disjoint(o) for o in obstacles):
+            continue
+        steps.append((y, np.full(2, 0.02), model.step(y, [0.0]) + rng.uniform(-0.2, 0.2, 2)))
+    return dict(model=model, X=X, U=U, eps_x=np.full(2, 0.01), eps_u=np.full(1, 0.01), obstacles=obstacles,
+                steps=steps, weights=None, paper_s=float("nan"))
+
+
 def run(case, encoding, prefilter=True, time_limit=None, max_steps=None, backend="highs", horizon=1, search="ours"):
     g = SafetyGuard(case["model"], case["X"], case["U"], case["eps_x"], case["eps_u"], case["obstacles"],
                     encoding=encoding, weights=case["weights"], prefilter=prefilter, time_limit=time_limit,
@@ -189,36 +222,94 @@ def summarize(name, enc, g, rows, search=""):
     return np.median(tot)
 
 
-def horizon_table(cases, horizons, n_steps):
-    """The car cases at several horizons (fast encoding), side by side."""
+def _guard(case, horizon, backend="highs", time_limit=None):
+    return SafetyGuard(case["model"], case["X"], case["U"], case["eps_x"], case["eps_u"], case["obstacles"],
+                       weights=case["weights"], time_limit=time_limit, backend=backend, horizon=horizon)
+
+
+def _stats(rows):
+    """median / p90 / max ms, median binaries, statuses of (status, ms, binaries) rows."""
+    if not rows:
+        return "-", {}
+    ms = np.array([r[1] for r in rows])
+    nb = np.array([r[2] for r in rows])
+    st = [str(r[0]) for r in rows]
+    return f"{np.median(ms):8.2f} {pct(ms, 90):8.2f} {ms.max():8.2f} {int(np.median(nb)):>4}", \
+        {k: st.count(k) for k in sorted(set(st))}
+
+
+def horizon_table(cases, horizons, n_steps, time_limit):
+    """Per case and horizon N, on chained steps: from each start, a cold step (hint: the N = 1 optimum
+    repeated) gives a plan; the next step (true model, nominal control) is timed with the full MILP
+    (HiGHS, exact) and with the trust region around the shifted plan (bnb backend, LOOP_TRUST) -- the
+    closed loop's situation.  gap = trust objective - full optimum on the steps both solved."""
+    from rrtguard.control.trust import LOOP_TRUST, shifted_plan
+
     print()
-    print("horizon N (fast encoding): median / p90 ms per solve, median binaries, statuses")
-    print(f"{'case':<10} " + " ".join(f"{'N=' + str(h):>22}" for h in horizons))
+    print(f"horizon N on chained steps (full: HiGHS MIP, exact, {time_limit:g} s limit; trust: bnb backend, trust "
+          f"region {LOOP_TRUST} of U around the shifted plan, full MILP when it fails)")
+    print(f"{'case':<10} {'N':>3} {'full med':>8} {'p90':>8} {'max':>8} {'bin':>4}  "
+          f"{'trust med':>9} {'p90':>8} {'max':>8} {'bin':>4} {'fallbk':>6} {'gap med':>9} {'gap max':>9}  statuses")
     for name, case in cases:
-        cells, counts = [], []
-        for h in horizons:
-            _, rows = run(case, "fast", time_limit=20.0, max_steps=n_steps, horizon=h)
-            tot = np.array([r[3] for r in rows])
-            nb = np.array([r[2] for r in rows])
-            cells.append(f"{np.median(tot):8.2f} /{pct(tot, 90):8.2f} {int(np.median(nb)):>4}")
-            st = [str(r[0]) for r in rows]
-            counts.append(f"N={h}: " + ", ".join(f"{k} {st.count(k)}" for k in sorted(set(st))))
-        print(f"{name:<10} " + " ".join(f"{c:>22}" for c in cells))
-        print(f"{'':<10} " + "; ".join(counts))
+        m = case["model"]
+        g1 = _guard(case, 1)
+        starts = case["steps"][:n_steps]
+        for N in horizons:
+            if N > 1 and name in ("pendulum", "deep"):  # boxes blow up: every solve can hit the limit
+                starts = case["steps"][:min(n_steps, 3)]
+            gf = _guard(case, N, time_limit=time_limit)
+            gt = _guard(case, N, backend="bnb", time_limit=time_limit)
+            full, tr, gaps, fb, cold = [], [], [], 0, {}
+            for y, ey, xr in starts:
+                off = xr - m.step(y, _mid(case))
+                r1 = g1.solve(y, ey, xr)
+                if not r1.ok:
+                    continue
+                plan = gt.solve(y, ey, xr, hint=np.repeat(r1.u[None], N, axis=0), trust=LOOP_TRUST) if N > 1 else r1
+                if not plan.ok:  # no plan to shift: counted, the step is not timed
+                    cold[str(plan.status)] = cold.get(str(plan.status), 0) + 1
+                    continue
+                y2 = m.step(y, plan.u)
+                xr2 = m.step(y2, _mid(case)) + off
+                f = gf.solve(y2, ey, xr2)
+                full.append((f.status, f.solve_ms, f.n_binaries))
+                if N > 1:
+                    t = gt.solve(y2, ey, xr2, hint=shifted_plan(plan.controls), trust=LOOP_TRUST)
+                    fb += int(t.ok and "trust region" not in t.message)
+                else:
+                    t = gt.solve(y2, ey, xr2)
+                tr.append((t.status, t.solve_ms, t.n_binaries))
+                if f.ok and t.ok:
+                    gaps.append(t.objective - f.objective)
+            fs, fc = _stats(full)
+            ts, tc = _stats(tr)
+            gm = f"{np.median(gaps):9.2e} {max(gaps):9.2e}" if gaps else f"{'-':>9} {'-':>9}"
+            print(f"{name:<10} {N:>3} {fs}  {ts:>36} {fb:>6} {gm}  full {fc}; trust {tc}"
+                  + (f"; cold step without a plan {cold}" if cold else ""))
+            if not any(r[0] == "optimal" for r in full + tr):
+                print(f"{name:<10} longer horizons skipped: nothing solved at N = {N}")
+                break
+
+
+def _mid(case):
+    return 0.5 * (case["U"].lower + case["U"].upper)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="a short run (40 steps, fewer for the deep net)")
     ap.add_argument("--steps", type=int, default=None, help="steps per case (default 200, --quick 40)")
-    ap.add_argument("--cases", default="robot,car,carlike,carlike10k,deep,shipped")
+    ap.add_argument("--cases", default="robot,car,carlike,carlike10k,deep,shipped,pendulum")
     ap.add_argument("--no-cvxpy", dest="cvxpy", action="store_false",
                     help="skip the cvxpy-backend rows (fast encoding through cvxpy Parameters, <= 50 steps)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--paper-deep-steps", type=int, default=None,
                     help="steps of the paper encoding on the 64-64 net (default 3; 20 s limit each)")
-    ap.add_argument("--horizons", default="1,3,5,10", help="horizons of the car rows ('' to skip)")
-    ap.add_argument("--horizon-steps", type=int, default=None, help="steps per horizon (default 40, --quick 15)")
+    ap.add_argument("--horizons", default="1,3,5,10", help="horizons of the horizon table ('' to skip)")
+    ap.add_argument("--horizon-steps", type=int, default=None, help="chained steps per horizon (default 15, --quick 6)")
+    ap.add_argument("--horizon-cases", default="robot,car,shipped,pendulum,deep",
+                    help="cases of the horizon table")
+    ap.add_argument("--horizon-time-limit", type=float, default=5.0, help="seconds per solve in the horizon table")
     a = ap.parse_args(argv)
     n = a.steps or (40 if a.quick else 200)
     cases = a.cases.split(",")
@@ -228,7 +319,8 @@ def main(argv=None):
           f"{'ovh med':>7} {'ovh p90':>7} {'hig med':>7} {'hig p90':>7}  statuses")
     summary = []
     car_cases = []
-    for name in ("robot", "car", "carlike", "carlike10k", "deep", "shipped"):
+    hcases = a.horizon_cases.split(",")
+    for name in ("robot", "car", "carlike", "carlike10k", "deep", "shipped", "pendulum"):
         if name not in cases:
             continue
         rng = np.random.default_rng(a.seed)
@@ -244,17 +336,24 @@ def main(argv=None):
             case = car_case(rng, n)
         elif name == "carlike10k":
             case = car_case(rng, n, n_extra=9980)
+        elif name == "pendulum":
+            case = pendulum_case(rng, n)
         else:
             case = car_case(rng, max(10, n // 4), hidden=(64, 64), plain=True)
-        if name in ("car", "shipped"):
+        if name in hcases:
             car_cases.append((name, case))
         g_fast, fast = run(case, "fast")
         m_fast = summarize(name, "fast", g_fast, fast)
+        g_bnb, bnb = run(case, "fast", backend="bnb")
+        m_bnb = summarize(name, "bnb", g_bnb, bnb)
+        both = [(f[1], b[1]) for f, b in zip(fast, bnb, strict=True) if f[0] == b[0] == "optimal"]
+        print(f"{'':<10} bnb vs HiGHS MIP: max |dobj| {max((abs(x - y) for x, y in both), default=float('nan')):.2e} "
+              f"on {len(both)} steps, status mismatches {sum(f[0] != b[0] for f, b in zip(fast, bnb, strict=True))}")
         if a.cvxpy and name in ("robot", "car"):  # the modelling-layer backend on the same steps
             g_cvx, cvx = run(case, "fast", backend="cvxpy", max_steps=min(n, 50))
             summarize(name, "cvxpy", g_cvx, cvx)
         if name == "carlike10k":
-            summary.append((name, m_fast, None, None, case["paper_s"]))
+            summary.append((name, m_fast, m_bnb, None, None, case["paper_s"]))
             continue
         k = None
         tl = None
@@ -262,7 +361,7 @@ def main(argv=None):
             k = a.paper_deep_steps if a.paper_deep_steps is not None else 3
             tl = 20.0
         if k == 0:
-            summary.append((name, m_fast, None, None, case["paper_s"]))
+            summary.append((name, m_fast, m_bnb, None, None, case["paper_s"]))
             continue
         best = None
         for search in SEARCHES:  # the paper's encoding at each HiGHS search setting; its best one counts
@@ -275,24 +374,27 @@ def main(argv=None):
         pairs = list(zip(fast, pap, strict=False))  # the paper may run fewer steps
         diffs = [abs(f[1] - p[1]) for f, p in pairs if f[0] == p[0] == "optimal"]
         mismatch = sum(1 for f, p in pairs if p[0] in ("optimal", "infeasible") and f[0] != p[0])
-        summary.append((name, m_fast, m_pap, (max(diffs) if diffs else float("nan"), len(diffs), mismatch),
+        summary.append((name, m_fast, m_bnb, m_pap, (max(diffs) if diffs else float("nan"), len(diffs), mismatch),
                         case["paper_s"]))
     print()
-    print(f"{'case':<10} {'fast med ms':>11} {'paper med ms':>12} {'paper/fast':>10} {'max |dobj|':>11} "
+    print("paper = the paper's encoding at its best HiGHS search; fast = ours through HiGHS's MIP; bnb = ours through")
+    print("the branch-and-bound backend (medians, ms)")
+    print(f"{'case':<10} {'fast':>8} {'bnb':>8} {'paper':>8} {'paper/fast':>10} {'paper/bnb':>9} {'max |dobj|':>11} "
           f"{'(steps)':>8} {'status mismatches':>17} {'paper (MATLAB)':>15}")
-    for name, mf, mp, d, ps in summary:
+    for name, mf, mb, mp, d, ps in summary:
         if mp is None:
-            print(f"{name:<10} {mf:>11.2f} {'-':>12} {'-':>10} {'-':>11} {'':>8} {'':>17} {ps * 1e3:>12.0f} ms")
-        else:
-            print(f"{name:<10} {mf:>11.2f} {mp:>12.2f} {mp / mf:>10.1f} {d[0]:>11.2e} {d[1]:>8} {d[2]:>17} "
+            print(f"{name:<10} {mf:>8.2f} {mb:>8.2f} {'-':>8} {'-':>10} {'-':>9} {'-':>11} {'':>8} {'':>17} "
                   f"{ps * 1e3:>12.0f} ms")
+        else:
+            print(f"{name:<10} {mf:>8.2f} {mb:>8.2f} {mp:>8.2f} {mp / mf:>10.1f} {mp / mb:>9.1f} {d[0]:>11.2e} "
+                  f"{d[1]:>8} {d[2]:>17} {ps * 1e3:>12.0f} ms")
     if "carlike" in cases and "carlike10k" in cases:
         c20 = next(s[1] for s in summary if s[0] == "carlike")
         c10k = next(s[1] for s in summary if s[0] == "carlike10k")
         print(f"carlike 10k / 20 obstacles (fast, median): {c10k / c20:.2f}x")
     horizons = [int(h) for h in a.horizons.split(",") if h.strip()]
     if horizons and car_cases:
-        horizon_table(car_cases, horizons, a.horizon_steps or (15 if a.quick else 40))
+        horizon_table(car_cases, horizons, a.horizon_steps or (6 if a.quick else 15), a.horizon_time_limit)
 
 
 if __name__ == "__main__":

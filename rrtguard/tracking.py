@@ -118,7 +118,10 @@ def _guarded_control(platform: Platform, guard, meas, x_ref, res: TrackResult, o
 
     sc = platform.scenario
     t0 = time.perf_counter()
-    sol = guard.solve(meas.y, meas.eps_y, x_ref if len(x_ref) > 1 else x_ref[0])
+    # the last plan's tail centres the guard's trust region, when it has one (SafetyGuard.solve)
+    xr = x_ref if len(x_ref) > 1 else x_ref[0]
+    sol = (guard.solve(meas.y, meas.eps_y, xr) if tail is None or not len(tail) else
+           guard.solve(meas.y, meas.eps_y, xr, hint=tail))
     if sol.status in ("infeasible", "uncertified") and tail is not None and len(tail):
         kept = guard.recertify(meas.y, meas.eps_y, tail, prior)
         if kept.ok:

@@ -77,12 +77,14 @@ class SafetyGuard:
     term as in eq. (mip)).
     u_weights: per control dimension, the weights of ``filter``'s l1 distance to the nominal control
     (default 1).
+    trust: the default of ``solve``'s ``trust`` (a fraction of U's width, one or per control dimension):
+    with a hint, ``solve`` first tries the trust region around it (``trust``); None: exact search only.
     """
 
     def __init__(self, model: ReluMLP, state_box: Box, control_box: Box, eps_x, eps_u, obstacles=(),
                  encoding: str = "fast", weights=None, *, backend: str = "highs", time_limit: float | None = None,
                  margin: float | None = None, cert_margin: float | None = None, prefilter: bool = True,
-                 n_slots: int | None = None, u_splits: int = 8, horizon: int = 1, u_weights=None):
+                 n_slots: int | None = None, u_splits: int = 8, horizon: int = 1, u_weights=None, trust=None):
         t0 = time.perf_counter()
         _check_options(model, state_box, control_box, encoding, backend, time_limit, u_splits, horizon)
         self.model, self.state_box, self.control_box = model, state_box, control_box
@@ -94,6 +96,7 @@ class SafetyGuard:
         self.u_weights = (np.ones(self.n_u) if u_weights is None else
                           as_vector(u_weights, "SafetyGuard: u_weights", self.n_u, nonneg=True))
         self.obstacles = list(obstacles)
+        self.trust = None if trust is None else self._trust_width(trust, "SafetyGuard: trust")
         self.obs_lo, self.obs_hi = stack_obstacles(self.obstacles, self.n_x)
         self.encoding, self.backend_name, self.time_limit, self.prefilter = encoding, backend, time_limit, prefilter
         glob = self._set_margins(margin, cert_margin)
@@ -113,6 +116,13 @@ class SafetyGuard:
         self.build_ms = (time.perf_counter() - t0) * 1e3
 
     # -- set-up ---------------------------------------------------------------------------------
+    def _trust_width(self, trust, field: str) -> np.ndarray:
+        """A trust fraction (one, or one per control dimension) as half-widths of the control region."""
+        f = as_vector(trust, field, None, nonneg=True)
+        if f.size not in (1, self.n_u):
+            raise ValueError(f"{field}: expected 1 or {self.n_u} numbers, got {f.size}")
+        return np.broadcast_to(f, (self.n_u,)) * (self.control_box.upper - self.control_box.lower)
+
     def _set_margins(self, margin, cert_margin):
         """Solver and certificate margins, X shrunk and the obstacles grown by the solver margin; returns the
         interval bounds over X x U (the paper's pre-bounds, Sec. 3.2)."""
@@ -271,10 +281,11 @@ class SafetyGuard:
         shape (horizon, n_x).
         hint: controls to start from (1 to N rows, e.g. the last plan shifted, ``trust.shifted_plan``),
         given to the solver as a MIP start: the optimum is unchanged.
-        trust: with a hint, a half-width per control dimension (or one for all): first the MILP restricted
-        to u_i in hint_i +- trust (``trust``: much faster at long horizons, but a restriction that can miss
-        the optimum; its result says so in ``message``), then the full MILP when that gives no certified
-        control."""
+        trust: with a hint, a fraction of U's width per control dimension (or one for all; default the
+        guard's ``trust``): first the MILP restricted to u_i in hint_i +- trust (U_hi - U_lo) (``trust``:
+        much faster at long horizons, but a restriction that can miss the optimum; its result says so in
+        ``message``), then the full MILP when that gives no certified control.  Without ``trust`` the
+        hint is only a MIP start (when ``mip_start`` is set; off by default, it was measured slower)."""
         t0 = time.perf_counter()
         yv = as_vector(y, "guard.solve: y (measurement)", self.n_x)
         ey = as_vector(eps_y, "guard.solve: eps_y", self.n_x, nonneg=True)
@@ -284,8 +295,8 @@ class SafetyGuard:
                 raise ValueError("guard.solve: trust needs a hint (the controls to centre the trust region on)")
             return self._run(t0, yv, ey, x_refs, None)
         H = plan_hint(hint, self.horizon, self.control_box, "guard.solve: hint")
-        if trust is not None:
-            d = np.broadcast_to(as_vector(trust, "guard.solve: trust", None, nonneg=True), (self.n_u,))
+        d = self.trust if trust is None else self._trust_width(trust, "guard.solve: trust")
+        if d is not None:
             r = self._run(t0, yv, ey, x_refs, None, H, control_regions(self.control_box, self.eps_u, H, d))
             if r.ok:
                 return dataclasses.replace(r, message="optimal within the trust region around the hint")
@@ -357,7 +368,8 @@ class SafetyGuard:
                 data = restrict_controls(data, regions[0], regions[1], U.lower, U.upper, self.eps_u)
             n_bin = data.n_free_binaries()
             start = None if hint is None or not self.mip_start else (data.cols["u"].reshape(-1), hint.reshape(-1))
-            out = self._solver_for(u_nom is not None).solve(data, start)
+            solver = self._solver_for(u_nom is not None)
+            out = solver.solve(data) if start is None else solver.solve(data, hint=start)
         except Exception as exc:  # never raise mid-run on solver or modelling trouble
             return self._fail("error", f"guard MILP failed: {describe_exception(exc)}", t0, n_obs=n_obs)
         if out.status != "optimal":

@@ -20,7 +20,12 @@ import numpy as np
 from ..boxes import Box
 from .milp import MilpData
 
-__all__ = ["plan_hint", "control_regions", "shifted_plan", "restrict_controls"]
+__all__ = ["plan_hint", "control_regions", "shifted_plan", "restrict_controls", "LOOP_TRUST"]
+
+# The closed loop's trust region (``Platform.make_guard`` with a horizon > 1): u_i within 10 % of U's width
+# of the last plan's tail (car maze, horizons 5 and 10: 0.02 and 0.1 gave the same speed; 0.1 lets the plan
+# move further per step).
+LOOP_TRUST = 0.1
 
 
 def shifted_plan(controls) -> np.ndarray | None:
@@ -54,19 +59,20 @@ def control_regions(control_box: Box, eps_u, hint: np.ndarray, delta):
     (a0u = max(U_lo, u - eps_u) and b0u = min(U_hi, u + eps_u) are monotone in u): the input box of the
     per-stage pre-bounds (``reach``).  Returns (lo, hi, in_lo, in_hi), each (horizon, n_u).
 
-    [lo_i, hi_i] is [hint_i - delta, hint_i + delta] cap U, cut at the clip thresholds U_lo + eps_u and
-    U_hi - eps_u on the side away from the hint: every control of the region is then clipped the way the
-    hint is, so the clip's binaries are decided (``restrict_controls``) -- near U's faces, where optima
-    sit, they were most of the binaries left.  The hint stays inside its region."""
+    [lo_i, hi_i] is [hint_i - delta, hint_i + delta] cap U, cut at each clip threshold (U_lo + eps_u,
+    U_hi - eps_u) it straddles, keeping the wider part: every control of the region is then clipped the
+    same way, so the clip's binaries are decided (``restrict_controls``) -- near U's faces, where optima
+    sit, they were most of the binaries left.  The wider part, not the hint's side: a hint on a face
+    (within eps_u of it) would otherwise keep every later plan on that face (seen in the closed loop: the
+    car circling at full steer).  The hint can then lie up to eps_u outside its region."""
     d = np.asarray(delta, dtype=np.float64)
     lo = np.maximum(control_box.lower, hint - d)
     hi = np.minimum(control_box.upper, hint + d)
-    t_lo, t_hi = control_box.lower + eps_u, control_box.upper - eps_u
-    below, above = hint <= t_lo, hint >= t_hi
-    hi = np.where(below, np.minimum(hi, t_lo), hi)
-    lo = np.where(below, lo, np.maximum(lo, t_lo))
-    lo = np.where(above, np.maximum(lo, t_hi), lo)
-    hi = np.where(above, hi, np.minimum(hi, t_hi))
+    for t in (control_box.lower + eps_u, control_box.upper - eps_u):
+        cut = (lo < t) & (t < hi)
+        upper_part = t - lo < hi - t
+        lo = np.where(cut & upper_part, t, lo)
+        hi = np.where(cut & ~upper_part, t, hi)
     in_lo = np.maximum(control_box.lower, np.nextafter(lo - eps_u, -np.inf))
     in_hi = np.minimum(control_box.upper, np.nextafter(hi + eps_u, np.inf))
     return lo, hi, in_lo, in_hi

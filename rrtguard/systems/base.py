@@ -145,9 +145,13 @@ class Platform:
     def make_guard(self, **kw):
         """The ``SafetyGuard`` for this platform (keyword options pass through: encoding, backend, horizon, ...)."""
         from ..control.guard import SafetyGuard
+        from ..control.trust import LOOP_TRUST
 
         sc = self.scenario
         kw.setdefault("horizon", self.horizon)
+        if kw["horizon"] > 1:  # horizons: the trust region around the last plan first, solved by branch and bound
+            kw.setdefault("trust", LOOP_TRUST)
+            kw.setdefault("backend", "bnb")
         return SafetyGuard(self.model, state_box=sc.state_box, control_box=sc.control_box, eps_x=self.eps_x,
                            eps_u=self.eps_u, obstacles=self.guard_obstacles, encoding=kw.pop("encoding", self.encoding),
                            weights=self.weights, **kw)
