@@ -304,7 +304,7 @@ def main(argv=None):
                     help="skip the cvxpy-backend rows (fast encoding through cvxpy Parameters, <= 50 steps)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--paper-deep-steps", type=int, default=None,
-                    help="steps of the paper encoding on the 64-64 net (default 3; 20 s limit each)")
+                    help="steps of the paper encoding on the 64-64 and pendulum nets (default 3; 20 s limit each)")
     ap.add_argument("--horizons", default="1,3,5,10", help="horizons of the horizon table ('' to skip)")
     ap.add_argument("--horizon-steps", type=int, default=None, help="chained steps per horizon (default 15, --quick 6)")
     ap.add_argument("--horizon-cases", default="robot,car,shipped,pendulum,deep",
@@ -357,7 +357,7 @@ def main(argv=None):
             continue
         k = None
         tl = None
-        if name == "deep":
+        if name in ("deep", "pendulum"):  # seconds per paper MILP: a few steps, 20 s limit each
             k = a.paper_deep_steps if a.paper_deep_steps is not None else 3
             tl = 20.0
         if k == 0:
