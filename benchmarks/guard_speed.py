@@ -13,21 +13,25 @@ the model's next state):
   deep      a plain random 5-64-64-3 net, car boxes, 20 obstacles
 
   shipped   the trained car net rrtguard/data/car_8_4.npz with its eps_x (only once it exists)
+  pendulum  a plain 3-16-16-2 pendulum MLP (random hidden layers, least-squares output), 6 obstacles
 
 ``cvxpy`` rows: the fast encoding through the cvxpy backend (DPP Parameters, built once), <= 50 steps.
+``bnb`` rows: the fast encoding through the branch-and-bound backend (``control/bnb_backend.py``).
 ``paper`` is the paper's encoding as printed (pre-bounds over X x U, 3 binaries per neuron, every obstacle
 in the MILP: prefilter off), run at each named HiGHS search setting (``highs_backend.SEARCHES``: ours, the
 lean search with presolve on, HiGHS's defaults); its best median is the one compared (printed: which won).
 Columns: median / p90 in ms; ratio = paper median / fast median;
 max |dobj| = largest objective difference between the encodings over the steps both solved.
 
-``horizon`` rows: the car cases (``car``, ``shipped``) with the fast encoding at horizons 1, 3, 5, 10 on the
-same steps (every predicted box against the step's reference), side by side: median / p90 ms and the
-median binaries per solve (``--horizons``, ``--horizon-steps``; 20 s HiGHS limit per solve).
+``horizon`` table (``--horizon-cases``, ``--horizons``, ``--horizon-steps``, ``--horizon-time-limit``): per
+case and N on chained steps, the full MILP (HiGHS MIP, exact) against the trust region around the shifted
+plan (bnb backend, ``trust.LOOP_TRUST``), median / p90 / max ms, binaries, fallbacks, optimum gap, statuses
+(see ``horizon_table``).
 
-Usage: python benchmarks/guard_speed.py [--quick] [--steps N] [--cases robot,car,carlike,carlike10k,deep,shipped]
+Usage: python benchmarks/guard_speed.py [--quick] [--steps N]
+                                       [--cases robot,car,carlike,carlike10k,deep,shipped,pendulum]
                                        [--no-cvxpy] [--paper-deep-steps K] [--horizons 1,3,5,10]
-                                       [--horizon-steps K]
+                                       [--horizon-steps K] [--horizon-cases ...] [--horizon-time-limit S]
 """
 from __future__ import annotations
 
