@@ -279,8 +279,8 @@ class SafetyGuard:
 
         x_ref: the reference of B_1, shape (n_x,) (then used for every predicted box) or one per box,
         shape (horizon, n_x).
-        hint: controls to start from (1 to N rows, e.g. the last plan shifted, ``trust.shifted_plan``),
-        given to the solver as a MIP start: the optimum is unchanged.
+        hint: controls to start from (1 to N rows, e.g. the last plan shifted, ``trust.shifted_plan``): the
+        centre of the trust region below (alone it changes nothing unless ``mip_start`` is set).
         trust: with a hint, a fraction of U's width per control dimension (or one for all; default the
         guard's ``trust``): first the MILP restricted to u_i in hint_i +- trust (U_hi - U_lo) (``trust``:
         much faster at long horizons, but a restriction that can miss the optimum; its result says so in
