@@ -33,11 +33,13 @@ from .formulation import ENCODINGS, MilpSpec, StageData, StepData, assemble
 from .layout_cache import LayoutCache
 from .reach import Reach
 from .result import GuardResult, GuardStatus, describe_exception
+from .solver import TOL
+from .trust import control_regions, plan_hint, restrict_controls
 
 __all__ = ["SafetyGuard", "GuardResult", "GuardStatus", "BACKENDS"]
 
-BACKENDS = ("highs", "cvxpy")
-_TOL = 1e-9          # HiGHS primal/MIP feasibility and integrality tolerance
+BACKENDS = ("highs", "cvxpy", "bnb")
+_TOL = TOL           # primal/MIP feasibility and integrality tolerance (solver.TOL)
 _MAX_LAYOUTS = 256   # compact layouts kept per guard (``layout_cache``)
 _NO_CAND = np.zeros(0, dtype=np.int64)
 #: seconds per HiGHS call unless the caller says otherwise (``time_limit=None``: no limit).  The guard runs in a
@@ -84,13 +86,16 @@ class SafetyGuard:
     invariant: an ``InvariantSet`` C for this model, X, U, eps_x, eps_u; every predicted box must then lie in C
     (the boxes of X minus C join the obstacles, so the certificate checks it too).  At horizon 1 the guard is then
     feasible from every state of C for every measurement within C's eps_y (README, "Safe for good").
+    trust: the default of ``solve``'s ``trust`` (a fraction of U's width, one or per control dimension):
+    with a hint, ``solve`` first tries the trust region around it (``trust``); None: exact search only.
     """
 
     def __init__(self, model: ReluMLP, state_box: Box, control_box: Box, eps_x, eps_u, obstacles=(),
                  encoding: str = "fast", weights=None, *, backend: str = "highs",
                  time_limit: float | None = DEFAULT_TIME_LIMIT,
                  margin: float | None = None, cert_margin: float | None = None, prefilter: bool = True,
-                 n_slots: int | None = None, u_splits: int = 8, horizon: int = 1, u_weights=None, invariant=None):
+                 n_slots: int | None = None, u_splits: int = 8, horizon: int = 1, u_weights=None, invariant=None,
+                 trust=None):
         t0 = time.perf_counter()
         _check_options(model, state_box, control_box, encoding, backend, time_limit, u_splits, horizon)
         obstacles = list(obstacles)  # once: an iterator is read here, for this guard and its horizon-1 fallback
@@ -114,6 +119,7 @@ class SafetyGuard:
             obstacles = list(obstacles) + invariant.guard_obstacles("SafetyGuard: invariant", model, state_box,
                                                                     control_box, self.eps_x, self.eps_u)
         self.obstacles = list(obstacles)
+        self.trust = None if trust is None else self._trust_width(trust, "SafetyGuard: trust")
         self.obs_lo, self.obs_hi = stack_obstacles(self.obstacles, self.n_x)
         self.encoding, self.backend_name, self.time_limit, self.prefilter = encoding, backend, time_limit, prefilter
         glob = self._set_margins(margin, cert_margin)
@@ -126,15 +132,23 @@ class SafetyGuard:
         self.n_slots = n_obs if not prefilter else (min(n_obs, 8) if n_slots is None else int(n_slots))
         # highspy takes a fresh model each step, so it may drop stable neurons; cvxpy needs a fixed layout
         self._spec = MilpSpec(model, control_box.lower, control_box.upper, self.eps_x, self.eps_u, self.weights,
-                              encoding, compact=backend == "highs",
+                              encoding, compact=backend != "cvxpy",
                               fixed_pre=glob.pre[:-1] if encoding == "paper" else None, horizon=self.horizon)
         self._fspec = None
         self._layouts = LayoutCache(_MAX_LAYOUTS)
         self._backend = None
+        self.mip_start = False  # a hint as HiGHS MIP start (measured slower: HiGHS completes it by a sub-MIP)
         self._make_backend(self.n_slots)
         self.build_ms = (time.perf_counter() - t0) * 1e3
 
     # -- set-up ---------------------------------------------------------------------------------
+    def _trust_width(self, trust, field: str) -> np.ndarray:
+        """A trust fraction (one, or one per control dimension) as half-widths of the control region."""
+        f = as_vector(trust, field, None, nonneg=True)
+        if f.size not in (1, self.n_u):
+            raise ValueError(f"{field}: expected 1 or {self.n_u} numbers, got {f.size}")
+        return np.broadcast_to(f, (self.n_u,)) * (self.control_box.upper - self.control_box.lower)
+
     def _set_margins(self, margin, cert_margin):
         """Solver and certificate margins, X shrunk and the obstacles grown by the solver margin; returns the
         interval bounds over X x U (the paper's pre-bounds, Sec. 3.2)."""
@@ -168,7 +182,13 @@ class SafetyGuard:
         """The solver backend; for cvxpy a DPP problem on the fixed layout with ``n_slots`` obstacle slots
         (the filter's problem is built on its first use)."""
         self.n_slots = n_slots
-        if self.backend_name == "highs":
+        if self.backend_name == "bnb":
+            from .bnb_backend import BnbBackend
+
+            if self._backend is None:
+                self._backend = BnbBackend(self.time_limit, _TOL)
+            self._filter_backend = self._backend
+        elif self.backend_name == "highs":
             from .highs_backend import HighsBackend
 
             if self._backend is None:
@@ -225,13 +245,13 @@ class SafetyGuard:
         """The step's input set (``rrtguard.measurement``): the measured box cap X cap prior."""
         return MeasuredSet(y, eps_y, self.state_box, prior, where=where)
 
-    def _reach_stages(self, a0x, b0x):
-        """Per stage i: (pre-bounds, R_i, candidate obstacles), R_{i+1} from (R_i cap X shrunk) x U; or an
-        error message when every reachable box of some stage leaves X."""
+    def _reach_stages(self, a0x, b0x, u_in=None):
+        """Per stage i: (pre-bounds, R_i, candidate obstacles), R_{i+1} from (R_i cap X shrunk) x U (or x the
+        stage's trust region ``u_in``); or an error message when every reachable box of some stage leaves X."""
         out = []
         lo, hi = a0x, b0x
         for i in range(self.horizon):
-            pre, r_lo, r_hi = self._reach.bounds(lo, hi)
+            pre, r_lo, r_hi = self._reach.bounds(lo, hi, None if u_in is None else (u_in[0][i], u_in[1][i]))
             lo, hi = np.maximum(self._xs_lo, r_lo), np.minimum(self._xs_hi, r_hi)
             # paper: the MILP proves the last stage infeasible itself; an empty box cannot be propagated
             if np.any(lo > hi) and (self.encoding != "paper" or i < self.horizon - 1):
@@ -240,10 +260,10 @@ class SafetyGuard:
             out.append((pre, r_lo, r_hi, self._reach.candidates(r_lo, r_hi)))
         return out, ""
 
-    def _build_step(self, a0x, b0x, x_refs, u_nom):
+    def _build_step(self, a0x, b0x, x_refs, u_nom, u_in=None):
         """(the step's data: reachable boxes, prefiltered obstacles; the number of obstacles in the MILP;
         "") or (None, 0, why every control is infeasible)."""
-        stages, msg = self._reach_stages(a0x, b0x)
+        stages, msg = self._reach_stages(a0x, b0x, u_in)
         if stages is None:
             return None, 0, msg
         n_cand = max(s[3].size for s in stages)
@@ -278,7 +298,7 @@ class SafetyGuard:
             return a
         return np.broadcast_to(as_vector(x_ref, "guard.solve: x_ref", self.n_x), (self.horizon, self.n_x))
 
-    def solve(self, y, eps_y, x_ref, prior: Box | None = None) -> GuardResult:
+    def solve(self, y, eps_y, x_ref, prior: Box | None = None, *, hint=None, trust=None) -> GuardResult:
         """One guard step; bad input raises ValueError, solver trouble gives status "error" and a hit time limit
         "timeout" (never raises, never returns an uncertified control).
 
@@ -287,12 +307,33 @@ class SafetyGuard:
         ``objective`` is still measured to the reference as given).
         prior: a box known to hold the true state, intersected with the measured box
         (``rrtguard.measurement.MeasuredSet``; an empty intersection gives "infeasible").
+        hint: controls to start from (1 to N rows, e.g. the last plan shifted, ``trust.shifted_plan``): the
+        centre of the trust region below (alone it changes nothing unless ``mip_start`` is set).
+        trust: with a hint, a fraction of U's width per control dimension (or one for all; default the
+        guard's ``trust``): first the MILP restricted to u_i in hint_i +- trust (U_hi - U_lo) (``trust``:
+        much faster at long horizons, but a restriction that can miss the optimum; its result says so in
+        ``message``), then the full MILP when that gives no certified control.  Without ``trust`` the
+        hint is only a MIP start (when ``mip_start`` is set; off by default, it was measured slower).
 
         Every vector argument has exactly n entries (no scalar broadcasting; ``boxes.as_vector``)."""
         t0 = time.perf_counter()
         meas = self._measure(y, eps_y, prior, "guard.solve")
         x_refs = self._x_refs(x_ref)
-        return self._in_c(self._run(t0, meas, x_refs, None), "solve", y, eps_y, x_refs[0], prior=prior)
+        return self._in_c(self._solve(t0, meas, x_refs, hint, trust), "solve", y, eps_y, x_refs[0], prior=prior)
+
+    def _solve(self, t0, meas: MeasuredSet, x_refs, hint, trust) -> GuardResult:
+        """``solve`` after its input checks: the trust region around the hint first when there is one."""
+        if hint is None:
+            if trust is not None:
+                raise ValueError("guard.solve: trust needs a hint (the controls to centre the trust region on)")
+            return self._run(t0, meas, x_refs, None)
+        H = plan_hint(hint, self.horizon, self.control_box, "guard.solve: hint")
+        d = self.trust if trust is None else self._trust_width(trust, "guard.solve: trust")
+        if d is not None:
+            r = self._run(t0, meas, x_refs, None, H, control_regions(self.control_box, self.eps_u, H, d))
+            if r.ok:
+                return dataclasses.replace(r, message="optimal within the trust region around the hint")
+        return self._run(t0, meas, x_refs, None, H)
 
     def filter(self, y, eps_y, u_nominal, prior: Box | None = None) -> GuardResult:
         """The certified control whose first entry u_k is closest to ``u_nominal`` (weighted l1, weights
@@ -367,18 +408,24 @@ class SafetyGuard:
             self._filter_backend = self._cvxpy_backend(self._filter_spec())
         return self._filter_backend if filtering else self._backend
 
-    def _run(self, t0, meas: MeasuredSet, x_refs, u_nom) -> GuardResult:
+    def _run(self, t0, meas: MeasuredSet, x_refs, u_nom, hint=None, regions=None) -> GuardResult:
         if meas.empty:
             return self._fail("infeasible", meas.reason, t0)
         n_obs = 0
         try:
-            step, n_obs, msg = self._build_step(meas.lower, meas.upper, x_refs, u_nom)
+            step, n_obs, msg = self._build_step(meas.lower, meas.upper, x_refs, u_nom,
+                                                None if regions is None else regions[2:])
             if step is None:
                 return self._fail("infeasible", msg, t0)
             spec = self._spec if u_nom is None else self._filter_spec()
             data = self._assemble(spec, step)
+            if regions is not None:
+                U = self.control_box
+                data = restrict_controls(data, regions[0], regions[1], U.lower, U.upper, self.eps_u)
             n_bin = data.n_free_binaries()
-            out = self._solver_for(u_nom is not None).solve(data)
+            start = None if hint is None or not self.mip_start else (data.cols["u"].reshape(-1), hint.reshape(-1))
+            solver = self._solver_for(u_nom is not None)
+            out = solver.solve(data) if start is None else solver.solve(data, hint=start)
         except Exception as exc:  # never raise mid-run on solver or modelling trouble
             return self._fail("error", f"guard MILP failed: {describe_exception(exc)}", t0, n_obs=n_obs)
         if out.status != "optimal":

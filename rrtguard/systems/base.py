@@ -171,10 +171,14 @@ class Platform:
         """The ``SafetyGuard`` for this platform (keyword options pass through: encoding, backend, horizon, ...);
         with the map's [guard] invariant every certified box must lie in that set."""
         from ..control.guard import SafetyGuard
+        from ..control.trust import LOOP_TRUST
 
         sc = self.scenario
         kw.setdefault("horizon", self.horizon)
         kw.setdefault("invariant", self.invariant)
+        if kw["horizon"] > 1:  # horizons: the trust region around the last plan first, solved by branch and bound
+            kw.setdefault("trust", LOOP_TRUST)
+            kw.setdefault("backend", "bnb")
         return SafetyGuard(self.model, state_box=sc.state_box, control_box=sc.control_box, eps_x=self.eps_x,
                            eps_u=self.eps_u, obstacles=self.guard_obstacles, encoding=kw.pop("encoding", self.encoding),
                            weights=self.weights, **kw)
