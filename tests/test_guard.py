@@ -184,9 +184,10 @@ def test_cvxpy_grows_slots_and_weights_apply():
 
 @pytest.mark.parametrize("backend", ["highs", "cvxpy"])
 def test_time_limit_gives_timeout_and_no_control(backend):
-    """A MILP that needs ~3 s of branch and bound (28 free binaries, horizon 3) under a 0.05 s limit: status
-    "timeout", no control, no box (HiGHS's incumbent is not applied), for solve and filter alike."""
-    p = random_problem(35, 2, (4, 3), 0)
+    """A MILP far beyond 0.05 s of branch and bound (a 16-16 net at horizon 3: over 90 free binaries; the 4-3 net
+    tried first let an idle machine finish the filter inside the limit) under a 0.05 s limit: status "timeout", no
+    control, no box (HiGHS's incumbent is not applied), for solve and filter alike."""
+    p = random_problem(35, 2, (16, 16), 0)
     g = make_guard(p, horizon=3, time_limit=0.05, backend=backend)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # cvxpy: "Solution may be inaccurate" on the interrupted run
