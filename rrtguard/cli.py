@@ -119,10 +119,21 @@ def _check_common(args) -> None:
             raise InputError(f"--horizon {msg}")
 
 
+def _checked(platform, map_path, invariant: bool = True):
+    """What only a built platform can tell, as bad input rather than a guard failure later: its eps_x (the map's or
+    the model file's) and, unless ``invariant`` is False, the map's [guard] invariant file.  ValueError."""
+    from .boxes import check_eps_x
+
+    if platform.eps_x is not None:
+        check_eps_x(platform.eps_x, platform.scenario.state_box, f"{map_path}: eps_x")
+    if invariant:
+        platform.invariant  # noqa: B018 -- loads and checks the file
+    return platform
+
+
 def _load_inputs(args, invariant: bool = True, out_folder: bool = True):
     """Everything the user gave us, validated, before any output is written (with the map's [guard] invariant
     file unless ``invariant`` is False; ``--out`` a folder, or a file unless ``out_folder``)."""
-    from .boxes import check_eps_x
     from .io import load_model_with_extras, model_eps_x
     from .systems import load_scenario, make_platform
 
@@ -142,11 +153,7 @@ def _load_inputs(args, invariant: bool = True, out_folder: bool = True):
             eps_x = model_eps_x(args.model, extras, scenario.state_box)
         overrides = {"time_limit": args.plan_time}
         platform = make_platform(scenario, model, eps_x, planner=overrides, horizon=args.horizon)
-        if platform.eps_x is not None:  # the map's or the model file's: bad input, not a guard failure later
-            check_eps_x(platform.eps_x, scenario.state_box, f"{args.map}: eps_x")
-        if invariant:
-            platform.invariant  # noqa: B018 -- the map's [guard] invariant file is checked before anything is written
-        return platform
+        return _checked(platform, args.map, invariant)
     except ValueError as exc:
         raise InputError(str(exc)) from None
 
@@ -264,8 +271,8 @@ def cmd_campaign(args) -> int:
     out = _check_out(args.out)
     for m in args.maps:  # every map is checked before anything runs or is written
         try:
-            _ = make_platform(load_scenario(m, trust_code=args.trust_code), planner={"time_limit": args.plan_time},
-                              horizon=args.horizon).invariant
+            _checked(make_platform(load_scenario(m, trust_code=args.trust_code),
+                                   planner={"time_limit": args.plan_time}, horizon=args.horizon), m)
         except ValueError as exc:
             raise InputError(str(exc)) from None
     try:

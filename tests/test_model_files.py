@@ -211,7 +211,7 @@ def test_good_eps_x_and_round_trip(tmp_path):
 
 
 @pytest.mark.parametrize("case", ["728 TiB header", "W2 missing", "FIFO npz", "complex pt", "TorchScript",
-                                  "eps_x 1e300", "map eps_x 1e300"])
+                                  "eps_x 1e300", "map eps_x 1e300", "campaign map eps_x 1e300"])
 def test_bad_model_files_on_the_command_line(case, tmp_path, capsys):
     """Exit 2, one line naming the file, nothing written."""
     from conftest import ROBOT_MAZE
@@ -221,14 +221,14 @@ def test_bad_model_files_on_the_command_line(case, tmp_path, capsys):
     if case == "eps_x 1e300":
         p = tmp_path / "m.npz"
         robot_net().save(p, eps_x=[1e300, 0.05])
-    elif case == "map eps_x 1e300":
+    elif case in ("map eps_x 1e300", "campaign map eps_x 1e300"):
         p = tmp_path / "map.toml"
         p.write_text(ROBOT_MAZE.read_text().replace("eps_x = [0.05, 0.05]", "eps_x = [1e300, 0.05]"))
-        argv = ["plan-and-track", p]
+        argv = ["plan-and-track" if case.startswith("map") else "campaign", p]
     else:
         name, write, _ = CASES[case]
         p = write(tmp_path / name)
-    if case != "map eps_x 1e300":
+    if "map eps_x" not in case:
         argv += ["--model", p]
     rc, _, err = run_cli(argv + ["--out", tmp_path / "out"], capsys)
     assert_bad_input(rc, err, str(p))
