@@ -20,6 +20,7 @@ import numpy as np
 
 from rrtguard.boxes import Box
 from rrtguard.learning.fit import fit_result
+from rrtguard.learning.training import max_error_loss
 from rrtguard.model import ReluMLP
 
 DT = 0.1
@@ -73,9 +74,7 @@ def plain_mlp(x, u, xn, hidden, steps, seed, val_frac=0.2, factor=1.5):
         if it < 0.6 * steps:
             loss = (err ** 2).mean()
         else:
-            a = err.abs()
-            top = a.max().detach() + 1e-12
-            loss = top * ((a / top) ** 8).mean() ** 0.125
+            loss = max_error_loss(err, 8)
         opt.zero_grad()
         loss.backward()
         opt.step()

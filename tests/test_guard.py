@@ -328,7 +328,8 @@ def _check_horizon_sound(p, r, rng):
         assert np.all(r.pred_boxes[i].contains(xs)), f"a sampled state of step {i + 1} left its predicted box"
 
 
-@settings(max_examples=20, **SETTINGS)
+# 10 examples: each solves three encodings, the paper's with HiGHS's default search (89 s for 20 on this machine)
+@settings(max_examples=10, **SETTINGS)
 @given(seed=st.integers(0, 10**6), N=st.sampled_from([2, 3]), hidden=st.sampled_from([(3,), (4, 3)]),
        n_obs=st.integers(0, 3))
 def test_horizon_fast_equals_paper(seed, N, hidden, n_obs):

@@ -126,7 +126,7 @@ def fit_result(x, u, x_next, hidden=(16, 16), *, val_frac: float = 0.2, safety_f
     import torch
     from tqdm import tqdm
 
-    from .training import _revive
+    from .training import _revive, max_error_loss
 
     t0 = time.perf_counter()
     torch.set_num_threads(1)
@@ -165,10 +165,8 @@ def fit_result(x, u, x_next, hidden=(16, 16), *, val_frac: float = 0.2, safety_f
         err = net(s[idx]) - y[idx]
         if it < 0.6 * steps:
             loss = (err ** 2).mean()
-        else:   # toward the max error, which is what eps_x measures: the p-norm, p = 8
-            a = err.abs()
-            top = a.max().detach() + 1e-12
-            loss = top * ((a / top) ** 8).mean() ** 0.125
+        else:   # toward the max error, which is what eps_x measures
+            loss = max_error_loss(err, 8)
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -31,6 +31,13 @@ class TrainResult:
     info: dict = field(default_factory=dict)
 
 
+def max_error_loss(err, p: float):
+    """A smooth stand-in for max |err| (what eps_x measures): the p-norm of |err|, scaled by its max for range."""
+    a = err.abs()
+    top = a.max().detach() + 1e-12
+    return top * ((a / top) ** p).mean() ** (1.0 / p)
+
+
 def _revive(torch, lin, s, everything: bool = False) -> int:
     """Data-dependent (re)initialisation of the hidden neurons: a neuron that is never or always active on
     the batch ``s`` (or every neuron when ``everything``) gets a random direction and a bias that puts its
@@ -81,10 +88,7 @@ def _fit(torch, tqdm, s_all, y_all, w, epochs: int, torch_seed: int, label: str,
         if frac < 0.5:
             loss = (err ** 2).mean()
         else:   # towards the max error (what eps_x measures): the p-norm, p = 8 then 32, scaled for range
-            p = 8 if frac < 0.8 else 32
-            a = err.abs()
-            top = a.max().detach() + 1e-12
-            loss = top * ((a / top) ** p).mean() ** (1.0 / p)
+            loss = max_error_loss(err, 8 if frac < 0.8 else 32)
         opt.zero_grad()
         loss.backward()
         opt.step()
