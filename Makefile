@@ -24,8 +24,9 @@ demo: $(STAMP)
 car-demo: $(STAMP)
 	$(BIN)/rrtguard plan-and-track maps/car_maze.toml --out runs/car
 
+# one pytest worker per core (pytest-xdist): the suite is CPU-bound and its tests are independent
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
