@@ -126,7 +126,7 @@ def fit_result(x, u, x_next, hidden=(16, 16), *, val_frac: float = 0.2, safety_f
     import torch
     from tqdm import tqdm
 
-    from .training import _revive, max_error_loss
+    from .training import _revive, max_error_loss, optimizer_step
 
     t0 = time.perf_counter()
     torch.set_num_threads(1)
@@ -167,12 +167,7 @@ def fit_result(x, u, x_next, hidden=(16, 16), *, val_frac: float = 0.2, safety_f
             loss = (err ** 2).mean()
         else:   # toward the max error, which is what eps_x measures
             loss = max_error_loss(err, 8)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
-        if progress and it % 200 == 0:
-            bar.set_postfix(loss=f"{loss.item():.3g}")
+        optimizer_step(opt, sched, loss, bar if progress else None, it)
     layers = [(m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy()) for m in lin]
     model = fold_residual(layers, L, l0, in_mean, in_scale, out_scale, offset,
                           name=f"fitted {z.shape[1]}-{'-'.join(map(str, hidden))}-{n_x} model")

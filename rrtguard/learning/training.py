@@ -38,6 +38,16 @@ def max_error_loss(err, p: float):
     return top * ((a / top) ** p).mean() ** (1.0 / p)
 
 
+def optimizer_step(opt, sched, loss, bar, it: int) -> None:
+    """One training step (gradient, optimizer, learning-rate schedule); every 200 steps the loss on ``bar``."""
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+    sched.step()
+    if bar is not None and it % 200 == 0:
+        bar.set_postfix(loss=f"{loss.item():.3g}")
+
+
 def _revive(torch, lin, s, everything: bool = False) -> int:
     """Data-dependent (re)initialisation of the hidden neurons: a neuron that is never or always active on
     the batch ``s`` (or every neuron when ``everything``) gets a random direction and a bias that puts its
@@ -89,12 +99,7 @@ def _fit(torch, tqdm, s_all, y_all, w, epochs: int, torch_seed: int, label: str,
             loss = (err ** 2).mean()
         else:   # towards the max error (what eps_x measures): the p-norm, p = 8 then 32, scaled for range
             loss = max_error_loss(err, 8 if frac < 0.8 else 32)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
-        if progress and it % 200 == 0:
-            bar.set_postfix(loss=f"{loss.item():.3g}")
+        optimizer_step(opt, sched, loss, bar if progress else None, it)
         if frac < 0.4 and it % 500 == 499:    # dead or always-on neurons waste the tiny net's capacity
             _revive(torch, lin, s_all[torch.randint(0, n, (4096,))])
     return lin, skip
