@@ -17,6 +17,9 @@ the model's next state):
 
 ``cvxpy`` rows: the fast encoding through the cvxpy backend (DPP Parameters, built once), <= 50 steps.
 ``bnb`` rows: the fast encoding through the branch-and-bound backend (``control/bnb_backend.py``).
+``fast`` and ``bnb`` rows run the MILP on every step (``vertex=False``); ``vertex`` rows are the guard's default
+horizon-1 path, the exact vertex enumeration of ``control/vertex.py`` (the bnb backend on the steps it declines;
+"by vertex" counts the steps it answered itself).
 ``paper`` is the paper's encoding as printed (pre-bounds over X x U, 3 binaries per neuron, every obstacle
 in the MILP: prefilter off), run at each named HiGHS search setting (``highs_backend.SEARCHES``: ours, the
 lean search with presolve on, HiGHS's defaults); its best median is the one compared (printed: which won).
@@ -196,16 +199,18 @@ def pendulum_case(rng, n_steps):
                 steps=steps, weights=None, paper_s=float("nan"))
 
 
-def run(case, encoding, prefilter=True, time_limit=None, max_steps=None, backend="highs", horizon=1, search="ours"):
+def run(case, encoding, prefilter=True, time_limit=None, max_steps=None, backend="highs", horizon=1, search="ours",
+        vertex=False):
     g = SafetyGuard(case["model"], case["X"], case["U"], case["eps_x"], case["eps_u"], case["obstacles"],
                     encoding=encoding, weights=case["weights"], prefilter=prefilter, time_limit=time_limit,
-                    backend=backend, horizon=horizon)
+                    backend=backend, horizon=horizon, vertex=vertex)
     if search != "ours":  # another named HiGHS search setting (the baseline gets its best one)
         g._backend = g._filter_backend = HighsBackend(time_limit, TOL, search)
     rows = []
     for y, ey, xr in case["steps"][:max_steps]:
         r = g.solve(y, ey, xr)
-        rows.append((r.status, r.objective, r.n_binaries, r.solve_ms, r.overhead_ms, r.solver_ms))
+        rows.append((r.status, r.objective, r.n_binaries, r.solve_ms, r.overhead_ms, r.solver_ms,
+                     "vertex enumeration" in r.message))
     return g, rows
 
 
@@ -220,6 +225,8 @@ def summarize(name, enc, g, rows, search=""):
     hs = np.array([r[5] for r in rows])
     nb = np.array([r[2] for r in rows])
     counts = {s: st.count(s) for s in sorted(set(st))}
+    if any(r[6] for r in rows):
+        counts["by vertex"] = sum(r[6] for r in rows)
     print(f"{name:<10} {enc:<6} {len(rows):>5} {int(np.median(nb)):>5}/{int(nb.max()):<5} {g.build_ms:>8.1f} "
           f"{np.median(tot):>8.2f} {pct(tot, 90):>8.2f} {tot.max():>8.2f} {np.median(ov):>7.2f} {pct(ov, 90):>7.2f} "
           f"{np.median(hs):>7.2f} {pct(hs, 90):>7.2f}  {counts}" + (f"  [{search}]" if search else ""))
@@ -353,11 +360,17 @@ def main(argv=None):
         both = [(f[1], b[1]) for f, b in zip(fast, bnb, strict=True) if f[0] == b[0] == "optimal"]
         print(f"{'':<10} bnb vs HiGHS MIP: max |dobj| {max((abs(x - y) for x, y in both), default=float('nan')):.2e} "
               f"on {len(both)} steps, status mismatches {sum(f[0] != b[0] for f, b in zip(fast, bnb, strict=True))}")
+        # horizon 1 by vertex enumeration (``control/vertex.py``; the default), the bnb backend where it declines
+        g_vx, vx = run(case, "fast", backend="bnb", vertex=True)
+        m_vx = summarize(name, "vertex", g_vx, vx)
+        both = [(f[1], b[1]) for f, b in zip(fast, vx, strict=True) if f[0] == b[0] == "optimal"]
+        print(f"{'':<10} vertex vs HiGHS MIP: max |dobj| {max((abs(x - y) for x, y in both), default=float('nan')):.2e}"
+              f" on {len(both)} steps, status mismatches {sum(f[0] != b[0] for f, b in zip(fast, vx, strict=True))}")
         if a.cvxpy and name in ("robot", "car"):  # the modelling-layer backend on the same steps
             g_cvx, cvx = run(case, "fast", backend="cvxpy", max_steps=min(n, 50))
             summarize(name, "cvxpy", g_cvx, cvx)
         if name == "carlike10k":
-            summary.append((name, m_fast, m_bnb, None, None, case["paper_s"]))
+            summary.append((name, m_fast, m_bnb, m_vx, None, None, case["paper_s"]))
             continue
         k = None
         tl = None
@@ -365,7 +378,7 @@ def main(argv=None):
             k = a.paper_deep_steps if a.paper_deep_steps is not None else 3
             tl = 20.0
         if k == 0:
-            summary.append((name, m_fast, m_bnb, None, None, case["paper_s"]))
+            summary.append((name, m_fast, m_bnb, m_vx, None, None, case["paper_s"]))
             continue
         best = None
         for search in SEARCHES:  # the paper's encoding at each HiGHS search setting; its best one counts
@@ -378,20 +391,20 @@ def main(argv=None):
         pairs = list(zip(fast, pap, strict=False))  # the paper may run fewer steps
         diffs = [abs(f[1] - p[1]) for f, p in pairs if f[0] == p[0] == "optimal"]
         mismatch = sum(1 for f, p in pairs if p[0] in ("optimal", "infeasible") and f[0] != p[0])
-        summary.append((name, m_fast, m_bnb, m_pap, (max(diffs) if diffs else float("nan"), len(diffs), mismatch),
-                        case["paper_s"]))
+        summary.append((name, m_fast, m_bnb, m_vx, m_pap,
+                        (max(diffs) if diffs else float("nan"), len(diffs), mismatch), case["paper_s"]))
     print()
     print("paper = the paper's encoding at its best HiGHS search; fast = ours through HiGHS's MIP; bnb = ours through")
-    print("the branch-and-bound backend (medians, ms)")
-    print(f"{'case':<10} {'fast':>8} {'bnb':>8} {'paper':>8} {'paper/fast':>10} {'paper/bnb':>9} {'max |dobj|':>11} "
-          f"{'(steps)':>8} {'status mismatches':>17} {'paper (MATLAB)':>15}")
-    for name, mf, mb, mp, d, ps in summary:
+    print("the branch-and-bound backend; vertex = horizon 1 by vertex enumeration, bnb where it declines (medians, ms)")
+    print(f"{'case':<10} {'fast':>8} {'bnb':>8} {'vertex':>8} {'paper':>8} {'paper/fast':>10} {'paper/bnb':>9} "
+          f"{'paper/vtx':>9} {'max |dobj|':>11} {'(steps)':>8} {'status mismatches':>17} {'paper (MATLAB)':>15}")
+    for name, mf, mb, mv, mp, d, ps in summary:
         if mp is None:
-            print(f"{name:<10} {mf:>8.2f} {mb:>8.2f} {'-':>8} {'-':>10} {'-':>9} {'-':>11} {'':>8} {'':>17} "
-                  f"{ps * 1e3:>12.0f} ms")
+            print(f"{name:<10} {mf:>8.2f} {mb:>8.2f} {mv:>8.2f} {'-':>8} {'-':>10} {'-':>9} {'-':>9} {'-':>11} {'':>8} "
+                  f"{'':>17} {ps * 1e3:>12.0f} ms")
         else:
-            print(f"{name:<10} {mf:>8.2f} {mb:>8.2f} {mp:>8.2f} {mp / mf:>10.1f} {mp / mb:>9.1f} {d[0]:>11.2e} "
-                  f"{d[1]:>8} {d[2]:>17} {ps * 1e3:>12.0f} ms")
+            print(f"{name:<10} {mf:>8.2f} {mb:>8.2f} {mv:>8.2f} {mp:>8.2f} {mp / mf:>10.1f} {mp / mb:>9.1f} "
+                  f"{mp / mv:>9.1f} {d[0]:>11.2e} {d[1]:>8} {d[2]:>17} {ps * 1e3:>12.0f} ms")
     if "carlike" in cases and "carlike10k" in cases:
         c20 = next(s[1] for s in summary if s[0] == "carlike")
         c10k = next(s[1] for s in summary if s[0] == "carlike10k")

@@ -114,15 +114,16 @@ def test_robot_net_step_moves_toward_reference():
     X = Box([-1, -1], [10, 10])
     U = Box([-0.25, -0.25], [0.25, 0.25])
     obs = [Box([2, 2], [3, 3])]
-    g = SafetyGuard(robot_net(), X, U, [0.05, 0.05], [0.05, 0.05], obs)
-    r = g.solve([1.0, 1.0], [0.05, 0.05], [5.0, 1.0])
-    assert r.status == "optimal"
-    # x + u with the interval widths: the best is full speed to the right
-    assert np.allclose(r.u, [0.25, 0.0], atol=1e-6)
-    # measured box [0.95, 1.05]^2, control box [0.2, 0.25] x [-0.05, 0.05] (clipped into U), grown by eps_x
-    assert r.box.allclose(Box([1.10, 0.85], [1.35, 1.15]), atol=1e-9)
-    assert abs(r.objective - (3.9 + 0.15)) < 1e-9
-    assert r.n_binaries > 0 and r.solve_ms > 0 and r.build_ms > 0
+    for vertex in (True, False):  # the vertex enumeration (no binaries) and the MILP
+        g = SafetyGuard(robot_net(), X, U, [0.05, 0.05], [0.05, 0.05], obs, vertex=vertex)
+        r = g.solve([1.0, 1.0], [0.05, 0.05], [5.0, 1.0])
+        assert r.status == "optimal"
+        # x + u with the interval widths: the best is full speed to the right
+        assert np.allclose(r.u, [0.25, 0.0], atol=1e-6)
+        # measured box [0.95, 1.05]^2, control box [0.2, 0.25] x [-0.05, 0.05] (clipped into U), grown by eps_x
+        assert r.box.allclose(Box([1.10, 0.85], [1.35, 1.15]), atol=1e-9)
+        assert abs(r.objective - (3.9 + 0.15)) < 1e-9
+        assert (r.n_binaries > 0) != vertex and r.solve_ms > 0 and r.build_ms > 0
 
 
 def test_obstacle_blocks_direct_route_and_infeasible_when_trapped():
@@ -264,17 +265,18 @@ def test_rejected_certificate_gives_uncertified():
 
 def test_solver_exception_gives_error(monkeypatch):
     p = random_problem(5, 2, (4,), 0)
-    g = make_guard(p)
 
-    def boom(d):
+    def boom(*a, **k):
         raise RuntimeError("HiGHS crashed")
 
-    monkeypatch.setattr(g._backend, "solve", boom)
-    r = g.solve(p["y"], p["eps_y"], p["x_ref"])
-    assert r.status == "error" and r.u is None and "HiGHS crashed" in r.message
-    # the message names where the exception came from, so it cannot pass for an infeasible step
-    assert "RuntimeError" in r.message and "test_guard.py:" in r.message and "boom" in r.message
-    assert r.status is GuardStatus.ERROR and not r.ok
+    for vertex in (False, True):  # the MILP backend, and the horizon-1 vertex enumeration, raising
+        g = make_guard(p, vertex=vertex)
+        monkeypatch.setattr(g._vertex if vertex else g._backend, "solve", boom)
+        r = g.solve(p["y"], p["eps_y"], p["x_ref"])
+        assert r.status == "error" and r.u is None and "HiGHS crashed" in r.message
+        # the message names where the exception came from, so it cannot pass for an infeasible step
+        assert "RuntimeError" in r.message and "test_guard.py:" in r.message and "boom" in r.message
+        assert r.status is GuardStatus.ERROR and not r.ok
 
 
 def test_result_is_typed_and_frozen():

@@ -40,8 +40,8 @@ def _steps(p, n, seed):
        filtering=st.booleans())
 def test_cached_layout_equals_fresh_assembly(seed, n_x, hidden, n_obs, enc, N, filtering):
     p = random_problem(seed, n_x, hidden, n_obs)
-    a = make_guard(p, encoding=enc, horizon=N)
-    b = make_guard(p, encoding=enc, horizon=N)
+    a = make_guard(p, encoding=enc, horizon=N, vertex=False)  # the MILP path (the cache), not the vertex one
+    b = make_guard(p, encoding=enc, horizon=N, vertex=False)
     b._assemble = F.assemble  # no cache
     seen = []
     orig = a._assemble
@@ -69,7 +69,7 @@ def test_cached_layout_equals_fresh_assembly(seed, n_x, hidden, n_obs, enc, N, f
 
 def test_zero_coefficient_is_dropped_per_step():
     p = random_problem(3, 2, (4,), 3)
-    g = make_guard(p)
+    g = make_guard(p, vertex=False)
     captured = []
     orig = g._assemble
     g._assemble = lambda spec, step: captured.append((spec, step)) or orig(spec, step)

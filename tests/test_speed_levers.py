@@ -38,7 +38,7 @@ def test_bnb_equals_highs_mip(seed, hidden, n_obs, enc, N, filtering):
     p = random_problem(seed, 2, hidden, n_obs)
     res = []
     for backend in ("highs", "bnb"):
-        g = make_guard(p, encoding=enc, horizon=N, backend=backend)
+        g = make_guard(p, encoding=enc, horizon=N, backend=backend, vertex=False)  # the MILP backends themselves
         r = (g.filter(p["y"], p["eps_y"], np.random.default_rng(seed).uniform(-1, 1, 2)) if filtering else
              g.solve(p["y"], p["eps_y"], p["x_ref"]))
         assert r.status in ("optimal", "infeasible"), r.message

@@ -98,11 +98,11 @@ def certify_box(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_
                                            outward=True).output
     lo = np.nextafter(out_lo - ex, -np.inf)  # eq. mip_actual_reachable, rounded outward (as Box.grow)
     hi = np.nextafter(out_hi + ex, np.inf)
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
         return Certificate(False, None, "the propagated box overflowed", float("nan"))
     box = Box(lo, hi)
     # fl is monotone, so fl(a - b) > margin >= 0 implies a > b exactly: the float checks are sound
-    if not (np.all(lo >= state_box.lower + margin) and np.all(hi <= state_box.upper - margin)):
+    if not ((lo >= state_box.lower + margin).all() and (hi <= state_box.upper - margin).all()):
         gap = float(np.min(np.minimum(lo - state_box.lower, state_box.upper - hi)))
         return Certificate(False, box, f"the certified box leaves X (slack {gap:.3g} <= margin {margin:.3g})",
                            _min_sep(box, obs_lo, obs_hi))

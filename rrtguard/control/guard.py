@@ -35,6 +35,7 @@ from .reach import Reach
 from .result import GuardResult, GuardStatus, describe_exception
 from .solver import TOL
 from .trust import control_regions, plan_hint, restrict_controls
+from .vertex import VertexSolver
 
 __all__ = ["SafetyGuard", "GuardResult", "GuardStatus", "BACKENDS"]
 
@@ -95,7 +96,7 @@ class SafetyGuard:
                  time_limit: float | None = DEFAULT_TIME_LIMIT,
                  margin: float | None = None, cert_margin: float | None = None, prefilter: bool = True,
                  n_slots: int | None = None, u_splits: int = 8, horizon: int = 1, u_weights=None, invariant=None,
-                 trust=None):
+                 trust=None, vertex: bool = True):
         t0 = time.perf_counter()
         _check_options(model, state_box, control_box, encoding, backend, time_limit, u_splits, horizon)
         obstacles = list(obstacles)  # once: an iterator is read here, for this guard and its horizon-1 fallback
@@ -139,6 +140,9 @@ class SafetyGuard:
         self._backend = None
         self.mip_start = False  # a hint as HiGHS MIP start (measured slower: HiGHS completes it by a sub-MIP)
         self._make_backend(self.n_slots)
+        # horizon 1, one or two controls: the exact vertex enumeration first, the MILP when it does not apply
+        self._vertex = (VertexSolver(model, control_box.lower, control_box.upper, self.eps_u, self.eps_x)
+                        if vertex and self.horizon == 1 and encoding != "paper" and backend != "cvxpy" else None)
         self.build_ms = (time.perf_counter() - t0) * 1e3
 
     # -- set-up ---------------------------------------------------------------------------------
@@ -413,6 +417,10 @@ class SafetyGuard:
             return self._fail("infeasible", meas.reason, t0)
         n_obs = 0
         try:
+            if self._vertex is not None and regions is None:
+                res = self._vertex_step(t0, meas, x_refs, u_nom)
+                if res is not None:
+                    return res
             step, n_obs, msg = self._build_step(meas.lower, meas.upper, x_refs, u_nom,
                                                 None if regions is None else regions[2:])
             if step is None:
@@ -447,6 +455,35 @@ class SafetyGuard:
             where = "" if self.horizon == 1 else f" at predicted step {i + 1} of {self.horizon}"
             return self._fail("uncertified", f"certificate rejected the MILP's control{where}: {bad.reason}", t0,
                               n_bin, out.solver_ms, n_obs, milp_box, out.objective, bad)
+        return self._optimal(t0, controls, certs, milp_box, out.objective, out.solver_ms, x_refs, u_nom, n_bin, n_obs)
+
+    def _vertex_step(self, t0, meas, x_refs, u_nom) -> GuardResult | None:
+        """Horizon 1 by vertex enumeration (``vertex``): the certified optimum, or None (the MILP decides,
+        also every infeasible step).  Its inputs are those ``_build_step`` gives the MILP: the step's
+        pre-bounds, the prefiltered obstacles grown, X shrunk, the reference clipped into X."""
+        stages, _ = self._reach_stages(meas.lower, meas.upper)
+        if stages is None:
+            return None
+        pre, _, _, cand = stages[0]
+        n_obs = int(cand.size)
+        t1 = time.perf_counter()
+        v = self._vertex.solve(meas.lower, meas.upper, pre, self.state_box.clip_point(x_refs[0]), self._xs_lo,
+                               self._xs_hi, self._og_lo[cand], self._og_hi[cand], self.weights,
+                               None if u_nom is None else self.control_box.clip_point(u_nom), self.u_weights)
+        solver_ms = (time.perf_counter() - t1) * 1e3
+        if v is None:
+            return None
+        controls = self.control_box.clip_point(v.u[None])
+        certs = self._certify(meas, controls)
+        if not certs[-1].ok:  # not expected (the MILP's margins); the MILP then has the last word
+            return None
+        return self._optimal(t0, controls, certs, Box(v.lo, np.maximum(v.lo, v.hi)), v.objective, solver_ms, x_refs,
+                             u_nom, 0, n_obs, f"optimal by vertex enumeration ({v.n_regions} regions, "
+                             f"{v.n_points} points)")
+
+    def _optimal(self, t0, controls, certs, milp_box, milp_obj, solver_ms, x_refs, u_nom, n_bin, n_obs,
+                 message="") -> GuardResult:
+        """The result of certified ``controls`` (``certs``: their certificates, all passing)."""
         boxes = [c.box for c in certs]
         if u_nom is None:
             obj = float(sum(np.dot(self.weights, np.maximum(np.abs(b.lower - xr), np.abs(b.upper - xr)))
@@ -456,6 +493,6 @@ class SafetyGuard:
         total = (time.perf_counter() - t0) * 1e3
         return GuardResult(status=GuardStatus.OPTIMAL, u=controls[0], box=boxes[0], milp_box=milp_box, objective=obj,
                            n_binaries=n_bin, build_ms=self.build_ms, solve_ms=total,
-                           overhead_ms=total - out.solver_ms, solver_ms=out.solver_ms,
-                           milp_objective=out.objective, n_obstacles=n_obs, certificate=certs[0],
+                           overhead_ms=total - solver_ms, solver_ms=solver_ms, message=message,
+                           milp_objective=milp_obj, n_obstacles=n_obs, certificate=certs[0],
                            controls=controls, pred_boxes=boxes)
