@@ -55,8 +55,8 @@ def _check_same(p, rv, rm, seed):
 
 @settings(max_examples=60, **SETTINGS)
 @given(seed=st.integers(0, 10**6), n_x=st.sampled_from([2, 3]), n_u=st.sampled_from([1, 2]),
-       hidden=st.sampled_from([(3,), (5,), (4, 3)]), n_obs=st.integers(0, 4), enc=st.sampled_from(["fast", "tight"]),
-       filtering=st.booleans())
+       hidden=st.sampled_from([(3,), (5,), (4, 3), (6, 5)]), n_obs=st.integers(0, 4),
+       enc=st.sampled_from(["fast", "tight"]), filtering=st.booleans())
 def test_vertex_equals_milp(seed, n_x, n_u, hidden, n_obs, enc, filtering):
     """Same status and optimum as the guard without the vertex path (HiGHS's MIP), certified and sound."""
     p = _problem(seed, n_x, n_u, hidden, n_obs)
@@ -79,7 +79,7 @@ def test_vertex_path_is_taken_and_exact():
 
 
 @settings(max_examples=40, **SETTINGS)
-@given(seed=st.integers(0, 10**6), hidden=st.sampled_from([(3,), (6,), (4, 3)]), n_obs=st.integers(0, 3))
+@given(seed=st.integers(0, 10**6), hidden=st.sampled_from([(3,), (6,), (4, 3), (8, 8)]), n_obs=st.integers(0, 3))
 def test_vertex_never_worse_than_a_grid(seed, hidden, n_obs):
     """One control: the vertex optimum is feasible and no point of a 4001-point grid of U does better (brute force
     with the library's interval propagation, against X shrunk and the obstacles grown by the solver margin)."""

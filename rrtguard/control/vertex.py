@@ -113,27 +113,35 @@ class VertexSolver:
                 ln[:, 0], ln[:, 1 + j] = -bound, 1.0
                 sides.append(ln)
         self.sides = np.stack(sides, axis=1)  # (C, 2 n_u, k)
-        w = (self.cell_hi - self.cell_lo) * 1e-9 + TOL  # a point on a cell's side belongs to it
-        self._in_lo, self._in_hi = self.cell_lo - w, self.cell_hi + w
+        self._pad = (self.u_hi - self.u_lo) * 1e-9 + TOL  # a point on a cell's side belongs to it
+        self._in_lo, self._in_hi = self.cell_lo - self._pad, self.cell_hi + self._pad
         if self.n_u == 2:
             self._pairs = {}
 
     # -- the regions and their affine maps ---------------------------------------------------------------
-    def _range(self, F, cell):
-        """min and max of the affine forms F (R, m, k) over each region's cell (R boxes)."""
-        lo, hi = self.cell_lo[cell][:, None, :], self.cell_hi[cell][:, None, :]
-        g = F[..., 1:]
-        return (F[..., 0] + np.minimum(g * lo, g * hi).sum(-1), F[..., 0] + np.maximum(g * lo, g * hi).sum(-1))
+    def _cut(self, g, lo, hi):
+        """A box holding {u in [lo, hi] : g0 + g.u <= 0} (per region; g: (R, k) forms), padded by the cells'
+        tolerance so that rounding never drops a point of it; and whether that set can be non-empty."""
+        c = g[:, 1:]
+        m = np.minimum(c * lo, c * hi)
+        tot = g[:, 0] + m.sum(1)                      # the least g over the box
+        ok = tot <= 1e-9 * (1.0 + np.abs(g[:, 0]) + (np.abs(c) * np.maximum(np.abs(lo), np.abs(hi))).sum(1))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = -(tot[:, None] - m) / c               # where g meets 0 with the other terms at their least
+        lo2 = np.where(c < 0, np.maximum(lo, t - self._pad), lo)
+        hi2 = np.where(c > 0, np.minimum(hi, t + self._pad), hi)
+        return lo2, hi2, ok & (lo2 <= hi2).all(1)
 
     def _regions(self, a0x, b0x, pre):
-        """(cell of each region, lo and hi forms of the output (R, n_x, k), phase lines (R, m, k)) or None."""
+        """(cell and box of each region, lo and hi forms of the output (R, n_x, k), phase lines (R, m, k)) or
+        None.  A region's box holds its polygon (the cell cut by its phases' half-planes, ``_cut``)."""
         C, k = self.cell_lo.shape[0], self.n_u + 1
         n_x = a0x.size
         A = np.zeros((C, n_x + self.n_u, k))
         B = np.zeros((C, n_x + self.n_u, k))
         A[:, :n_x, 0], B[:, :n_x, 0] = a0x, b0x
         A[:, n_x:], B[:, n_x:] = self.Au, self.Bu
-        cell = np.arange(C)
+        cell, blo, bhi = np.arange(C), self._in_lo, self._in_hi
         phase_lines = []
         for (Wp, Wn, bias), (L, H) in zip(self.layers[:-1], pre, strict=True):
             hA = Wp @ A + Wn @ B
@@ -144,15 +152,19 @@ class VertexSolver:
             hA[:, off] = 0.0
             hB[:, off] = 0.0
             for i in np.flatnonzero((L < 0) & ~off):
-                phase_lines += [hA[:, i], hB[:, i]]  # per region; replicated below with the regions
-                (amin, amax), (bmin, bmax) = (self._range(f[:, i:i + 1], cell) for f in (hA, hB))
-                poss = np.stack([bmin[:, 0] <= 0, (amin[:, 0] <= 0) & (bmax[:, 0] >= 0), amax[:, 0] >= 0], axis=1)
-                r, ph = np.nonzero(poss)
+                a, b = hA[:, i], hB[:, i]
+                phase_lines += [a, b]  # per region; replicated below with the regions
+                lo0, hi0, ok0 = self._cut(b, blo, bhi)            # phase 0: hat b <= 0 (a = b = 0)
+                lo1, hi1, ok1 = self._cut(a, blo, bhi)            # phase 1: hat a <= 0 <= hat b (a = 0)
+                lo1, hi1, ok1b = self._cut(-b, lo1, hi1)
+                lo2, hi2, ok2 = self._cut(-a, blo, bhi)           # phase 2: hat a >= 0 (both kept)
+                r, ph = np.nonzero(np.stack([ok0, ok1 & ok1b, ok2], axis=1))
                 if r.size > self.max_regions:
                     return None
+                blo, bhi = np.stack([lo0, lo1, lo2])[ph, r], np.stack([hi0, hi1, hi2])[ph, r]
                 hA, hB, cell = hA[r], hB[r], cell[r]
                 phase_lines = [pl[r] for pl in phase_lines]
-                hA[ph <= 1, i] = 0.0  # phase 0: both ends 0; phase 1: a = 0, b = hat b; phase 2: both kept
+                hA[ph <= 1, i] = 0.0
                 hB[ph == 0, i] = 0.0
             A, B = hA, hB
         Wp, Wn, bias = self.layers[-1]
@@ -161,11 +173,11 @@ class VertexSolver:
         lo[..., 0] += bias - self.eps_x
         hi[..., 0] += bias + self.eps_x
         pl = np.stack(phase_lines, axis=1) if phase_lines else np.zeros((cell.size, 0, k))
-        return cell, lo, hi, pl
+        return cell, blo, bhi, lo, hi, pl
 
     # -- the points ----------------------------------------------------------------------------------------
-    def _points(self, lines, cell):
-        """Pairwise intersections of each region's lines that lie in its cell, or None (ill-conditioned)."""
+    def _points(self, lines, blo, bhi):
+        """Pairwise intersections of each region's lines that lie in its box, or None (ill-conditioned)."""
         R, m, _ = lines.shape
         if self.n_u == 1:
             a, c = lines[..., 1], lines[..., 0]
@@ -185,7 +197,7 @@ class VertexSolver:
             d = np.where(ok, det, np.nan)  # parallel pairs give NaN points, which no cell holds
             u = np.stack([(li[..., 2] * lj[..., 0] - lj[..., 2] * li[..., 0]) / d,
                           (lj[..., 1] * li[..., 0] - li[..., 1] * lj[..., 0]) / d], axis=-1)
-        inside = ((u >= self._in_lo[cell][:, None, :]) & (u <= self._in_hi[cell][:, None, :])).all(-1)
+        inside = ((u >= blo[:, None, :]) & (u <= bhi[:, None, :])).all(-1)
         return u[inside]
 
     def solve(self, a0x, b0x, pre, x_ref, xs_lo, xs_hi, og_lo, og_hi, weights, u_nom=None,
@@ -198,7 +210,7 @@ class VertexSolver:
         reg = self._regions(a0x, b0x, pre)
         if reg is None:
             return None
-        cell, lo, hi, pl = reg
+        cell, blo, bhi, lo, hi, pl = reg
         K = og_lo.shape[0]
         # the lines c0 + n.u = 0: cell sides, phase lines, X's faces, the obstacles' faces, f's breakpoints
         parts = [self.sides[cell], pl, lo - _const(xs_lo, lo), hi - _const(xs_hi, hi)]
@@ -216,7 +228,7 @@ class VertexSolver:
         R, m, _ = lines.shape
         if R * (m if self.n_u == 1 else m * (m - 1) // 2) > self.max_points:
             return None
-        u = self._points(lines, cell)
+        u = self._points(lines, blo, bhi)
         if u is None or u.shape[0] == 0:
             return None
         u = np.minimum(np.maximum(u, self.u_lo), self.u_hi)
