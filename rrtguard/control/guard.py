@@ -461,10 +461,12 @@ class SafetyGuard:
         """Horizon 1 by vertex enumeration (``vertex``): the certified optimum, or None (the MILP decides,
         also every infeasible step).  Its inputs are those ``_build_step`` gives the MILP: the step's
         pre-bounds, the prefiltered obstacles grown, X shrunk, the reference clipped into X."""
-        stages, _ = self._reach_stages(meas.lower, meas.upper)
-        if stages is None:
+        # plain pre-bounds over the measured box x U (no cells: the solver cuts its own regions, ``vertex``)
+        U = self.control_box
+        pre, r_lo, r_hi = self._reach.bounds(meas.lower, meas.upper, (U.lower, U.upper))
+        if (np.maximum(self._xs_lo, r_lo) > np.minimum(self._xs_hi, r_hi)).any():
             return None
-        pre, _, _, cand = stages[0]
+        cand = self._reach.candidates(r_lo, r_hi)
         n_obs = int(cand.size)
         t1 = time.perf_counter()
         v = self._vertex.solve(meas.lower, meas.upper, pre, self.state_box.clip_point(x_refs[0]), self._xs_lo,

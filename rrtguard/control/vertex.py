@@ -113,6 +113,7 @@ class VertexSolver:
                 ln[:, 0], ln[:, 1 + j] = -bound, 1.0
                 sides.append(ln)
         self.sides = np.stack(sides, axis=1)  # (C, 2 n_u, k)
+        self._u_mag = max(1.0, float(np.max(np.abs(np.r_[self.u_lo, self.u_hi]))))
         self._pad = (self.u_hi - self.u_lo) * 1e-9 + TOL  # a point on a cell's side belongs to it
         self._in_lo, self._in_hi = self.cell_lo - self._pad, self.cell_hi + self._pad
         if self.n_u == 2:
@@ -125,9 +126,8 @@ class VertexSolver:
         c = g[:, 1:]
         m = np.minimum(c * lo, c * hi)
         tot = g[:, 0] + m.sum(1)                      # the least g over the box
-        ok = tot <= 1e-9 * (1.0 + np.abs(g[:, 0]) + (np.abs(c) * np.maximum(np.abs(lo), np.abs(hi))).sum(1))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = -(tot[:, None] - m) / c               # where g meets 0 with the other terms at their least
+        ok = tot <= 1e-9 * (1.0 + np.abs(g).sum(1) * self._u_mag)
+        t = np.divide(m - tot[:, None], c, out=np.zeros_like(m), where=c != 0)  # where g = 0, the rest at least
         lo2 = np.where(c < 0, np.maximum(lo, t - self._pad), lo)
         hi2 = np.where(c > 0, np.minimum(hi, t + self._pad), hi)
         return lo2, hi2, ok & (lo2 <= hi2).all(1)
@@ -142,7 +142,7 @@ class VertexSolver:
         A[:, :n_x, 0], B[:, :n_x, 0] = a0x, b0x
         A[:, n_x:], B[:, n_x:] = self.Au, self.Bu
         cell, blo, bhi = np.arange(C), self._in_lo, self._in_hi
-        phase_lines = []
+        PL = np.zeros((C, 0, k))  # the phase lines hat a_i = 0, hat b_i = 0 of each region
         for (Wp, Wn, bias), (L, H) in zip(self.layers[:-1], pre, strict=True):
             hA = Wp @ A + Wn @ B
             hB = Wp @ B + Wn @ A
@@ -153,17 +153,19 @@ class VertexSolver:
             hB[:, off] = 0.0
             for i in np.flatnonzero((L < 0) & ~off):
                 a, b = hA[:, i], hB[:, i]
-                phase_lines += [a, b]  # per region; replicated below with the regions
-                lo0, hi0, ok0 = self._cut(b, blo, bhi)            # phase 0: hat b <= 0 (a = b = 0)
-                lo1, hi1, ok1 = self._cut(a, blo, bhi)            # phase 1: hat a <= 0 <= hat b (a = 0)
-                lo1, hi1, ok1b = self._cut(-b, lo1, hi1)
-                lo2, hi2, ok2 = self._cut(-a, blo, bhi)           # phase 2: hat a >= 0 (both kept)
-                r, ph = np.nonzero(np.stack([ok0, ok1 & ok1b, ok2], axis=1))
-                if r.size > self.max_regions:
+                R = a.shape[0]
+                # phase 0: hat b <= 0 (a = b = 0); 1: hat a <= 0 <= hat b (a = 0, b = hat b); 2: hat a >= 0
+                lo3, hi3, ok3 = self._cut(np.concatenate([b, a, -a]), np.tile(blo, (3, 1)), np.tile(bhi, (3, 1)))
+                lo1, hi1, ok1 = self._cut(-b, lo3[R:2 * R], hi3[R:2 * R])
+                lo3[R:2 * R], hi3[R:2 * R] = lo1, hi1
+                ok3[R:2 * R] &= ok1
+                keep = np.flatnonzero(ok3)
+                if keep.size > self.max_regions:
                     return None
-                blo, bhi = np.stack([lo0, lo1, lo2])[ph, r], np.stack([hi0, hi1, hi2])[ph, r]
+                ph, r = np.divmod(keep, R)
+                blo, bhi = lo3[keep], hi3[keep]
+                PL = np.concatenate([PL, a[:, None], b[:, None]], axis=1)[r]
                 hA, hB, cell = hA[r], hB[r], cell[r]
-                phase_lines = [pl[r] for pl in phase_lines]
                 hA[ph <= 1, i] = 0.0
                 hB[ph == 0, i] = 0.0
             A, B = hA, hB
@@ -172,8 +174,7 @@ class VertexSolver:
         hi = Wp @ B + Wn @ A
         lo[..., 0] += bias - self.eps_x
         hi[..., 0] += bias + self.eps_x
-        pl = np.stack(phase_lines, axis=1) if phase_lines else np.zeros((cell.size, 0, k))
-        return cell, blo, bhi, lo, hi, pl
+        return cell, blo, bhi, lo, hi, PL
 
     # -- the points ----------------------------------------------------------------------------------------
     def _points(self, lines, blo, bhi):
