@@ -145,6 +145,7 @@ def test_clip_fixings_are_exact_within_the_region(seed, N, hidden, n_obs, delta)
     same MILP with only the control bounds cut (binaries free)."""
     p = random_problem(seed, 2, hidden, n_obs)
     g = make_guard(p, horizon=N)
+    g.trust_lp = False  # the region's MILP itself, not the LP of the hint's phases first
     caught = []
     solve = g._backend.solve
     g._backend.solve = lambda d, hint=None: caught.append(d) or solve(d, hint)

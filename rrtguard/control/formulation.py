@@ -260,6 +260,7 @@ def _compact_layer(B: Builder, enc, W, bias, stage, layer, lo_cols, hi_cols, con
         B.rows(ci(au, ahu), _ROW_PM, GE, 0.0)                          # a >= hat a
         B.rows(ci(bu, bhu), _ROW_PM, GE, 0.0)                          # b >= hat b
         dA = B.var(np.zeros(m), np.ones(m), integer=True)              # [hat a >= 0]
+        B.relu.append((stage, layer, un, dA))  # named for the trust region's phase fixing (``trust``)
         B.rows(ci(au, ahu, dA), (1.0, -1.0, nL), LE, nL)               # a <= hat a - L(1 - dA)
         B.rows(ci(au, dA), (1.0, nH), LE, 0.0)                         # a <= H dA
         if enc == "tight":
@@ -307,11 +308,12 @@ def _output_block(B: Builder, spec: MilpSpec, stage: int, W, bias, lo_cols, hi_c
 
 
 # --- obstacles, eq. mip_out_unsafe: per slot and dimension d1 = "box below", d2 = "box above" -----------
-def _obstacle_block(B: Builder, spec: MilpSpec, stage: int, x_lo, x_hi) -> None:
+def _obstacle_block(B: Builder, spec: MilpSpec, stage: int, x_lo, x_hi):
+    """The slots' face binaries (d1, d2), each (K, n_x), or None without slots."""
     st0 = B.step.stages[stage]
     K, n_x = st0.obs_lo.shape
     if not K:
-        return
+        return None
     paper = spec.encoding == "paper"
 
     def g(s):
@@ -352,6 +354,7 @@ def _obstacle_block(B: Builder, spec: MilpSpec, stage: int, x_lo, x_hi) -> None:
         B.rows(ci(xl, d2f), (1.0, lambda s: ohi(s) - bhi(s)), LE, ohi)
     B.rows(ci(d1f, d2f), _ROW_PP, LE, 1.0)
     B.rows(np.hstack([d1, d2]), 1.0, GE, lambda s: g(s).active.astype(float))
+    return d1, d2
 
 
 # --- objective, eq. mip_objective: lambda >= |x_lo - x_ref|, |x_hi - x_ref| ------------------------------
@@ -383,7 +386,8 @@ def assemble(spec: MilpSpec, step: StepData) -> MilpData:
     if len(step.stages) != spec.horizon:
         raise ValueError(f"assemble: step has {len(step.stages)} stages, the spec's horizon is {spec.horizon}")
     B = Builder(step)
-    us, xls, xhs, lams, das, dbs = [], [], [], [], [], []
+    B.relu = []  # compact layout: (stage, layer, unstable neurons, their binaries [hat a >= 0])
+    us, xls, xhs, lams, das, dbs, faces = [], [], [], [], [], [], []
     lo_x = hi_x = np.zeros(0, dtype=np.int64)  # stage 0: the state part of the input is constant
     for i in range(spec.horizon):
         u, a0u, b0u, da, db = _clip_block(B, spec)
@@ -391,7 +395,7 @@ def assemble(spec: MilpSpec, step: StepData) -> MilpData:
         dbs.append(db)
         W, bias, lo, hi, const = _network(B, spec, i, np.r_[lo_x, a0u], np.r_[hi_x, b0u], const=i == 0)
         x_lo, x_hi = _output_block(B, spec, i, W, bias, lo, hi, const)
-        _obstacle_block(B, spec, i, x_lo, x_hi)
+        faces.append(_obstacle_block(B, spec, i, x_lo, x_hi))
         if spec.u_weights is None:
             lams.append(_objective_block(B, i, x_lo, x_hi))
         us.append(u)
@@ -406,4 +410,4 @@ def assemble(spec: MilpSpec, step: StepData) -> MilpData:
     else:
         c[t] = spec.u_weights
     return B.finish(c, {"u": np.stack(us), "x_lo": np.stack(xls), "x_hi": np.stack(xhs), "clip_lo": np.stack(das),
-                        "clip_hi": np.stack(dbs)})
+                        "clip_hi": np.stack(dbs), "faces": faces, "relu": B.relu})

@@ -34,7 +34,7 @@ from .layout_cache import LayoutCache
 from .reach import Reach
 from .result import GuardResult, GuardStatus, describe_exception
 from .solver import TOL
-from .trust import control_regions, plan_hint, restrict_controls
+from .trust import control_regions, fix_to_hint, hint_point, plan_hint, restrict_controls
 
 __all__ = ["SafetyGuard", "GuardResult", "GuardStatus", "BACKENDS"]
 
@@ -138,6 +138,8 @@ class SafetyGuard:
         self._layouts = LayoutCache(_MAX_LAYOUTS)
         self._backend = None
         self.mip_start = False  # a hint as HiGHS MIP start (measured slower: HiGHS completes it by a sub-MIP)
+        #: with a trust region, first the LP with every binary fixed as at the hint (``trust.fix_to_hint``)
+        self.trust_lp = True
         self._make_backend(self.n_slots)
         self.build_ms = (time.perf_counter() - t0) * 1e3
 
@@ -330,7 +332,13 @@ class SafetyGuard:
         H = plan_hint(hint, self.horizon, self.control_box, "guard.solve: hint")
         d = self.trust if trust is None else self._trust_width(trust, "guard.solve: trust")
         if d is not None:
-            r = self._run(t0, meas, x_refs, None, H, control_regions(self.control_box, self.eps_u, H, d))
+            regions = control_regions(self.control_box, self.eps_u, H, d)
+            if self.trust_lp:  # the LP of the hint's phases and faces first (``trust.fix_to_hint``)
+                r = self._run(t0, meas, x_refs, None, H, regions, fix=True)
+                if r.ok:
+                    return dataclasses.replace(r, message="optimal for the LP of the hint's phases and faces in "
+                                                          "the trust region around the hint")
+            r = self._run(t0, meas, x_refs, None, H, regions)
             if r.ok:
                 return dataclasses.replace(r, message="optimal within the trust region around the hint")
         return self._run(t0, meas, x_refs, None, H)
@@ -408,7 +416,7 @@ class SafetyGuard:
             self._filter_backend = self._cvxpy_backend(self._filter_spec())
         return self._filter_backend if filtering else self._backend
 
-    def _run(self, t0, meas: MeasuredSet, x_refs, u_nom, hint=None, regions=None) -> GuardResult:
+    def _run(self, t0, meas: MeasuredSet, x_refs, u_nom, hint=None, regions=None, fix=False) -> GuardResult:
         if meas.empty:
             return self._fail("infeasible", meas.reason, t0)
         n_obs = 0
@@ -422,6 +430,10 @@ class SafetyGuard:
             if regions is not None:
                 U = self.control_box
                 data = restrict_controls(data, regions[0], regions[1], U.lower, U.upper, self.eps_u)
+                if fix:
+                    point = hint_point(self.model, meas.lower, meas.upper, np.clip(hint, regions[0], regions[1]),
+                                       U.lower, U.upper, self.eps_u, self.eps_x)
+                    data = fix_to_hint(data, step.stages, point)[0]
             n_bin = data.n_free_binaries()
             start = None if hint is None or not self.mip_start else (data.cols["u"].reshape(-1), hint.reshape(-1))
             solver = self._solver_for(u_nom is not None)

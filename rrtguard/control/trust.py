@@ -20,7 +20,8 @@ import numpy as np
 from ..boxes import Box
 from .milp import MilpData
 
-__all__ = ["plan_hint", "control_regions", "shifted_plan", "restrict_controls", "LOOP_TRUST"]
+__all__ = ["plan_hint", "control_regions", "shifted_plan", "restrict_controls", "hint_point", "fix_to_hint",
+           "LOOP_TRUST"]
 
 # The closed loop's trust region (``Platform.make_guard`` with a horizon > 1): u_i within 10 % of U's width
 # of the last plan's tail (car maze, horizons 5 and 10: 0.02 and 0.1 gave the same speed; 0.1 lets the plan
@@ -66,16 +67,32 @@ def control_regions(control_box: Box, eps_u, hint: np.ndarray, delta):
     (within eps_u of it) would otherwise keep every later plan on that face (seen in the closed loop: the
     car circling at full steer).  The hint can then lie up to eps_u outside its region."""
     d = np.asarray(delta, dtype=np.float64)
-    lo = np.maximum(control_box.lower, hint - d)
-    hi = np.minimum(control_box.upper, hint + d)
-    for t in (control_box.lower + eps_u, control_box.upper - eps_u):
+    u_lo, u_hi = control_box.lower, control_box.upper
+    lo = np.maximum(u_lo, hint - d)
+    hi = np.minimum(u_hi, hint + d)
+    for t, t_below, t_above in _clip_cuts(u_lo, u_hi, eps_u):
         cut = (lo < t) & (t < hi)
         upper_part = t - lo < hi - t
-        lo = np.where(cut & upper_part, t, lo)
-        hi = np.where(cut & ~upper_part, t, hi)
+        lo = np.where(cut & upper_part, t_above, lo)
+        hi = np.where(cut & ~upper_part, t_below, hi)
     in_lo = np.maximum(control_box.lower, np.nextafter(lo - eps_u, -np.inf))
     in_hi = np.minimum(control_box.upper, np.nextafter(hi + eps_u, np.inf))
     return lo, hi, in_lo, in_hi
+
+
+def _clip_cuts(u_lo, u_hi, eps_u):
+    """Per clip threshold t (U_lo + eps_u, U_hi - eps_u): (t, the largest float below which the float tests
+    of ``restrict_controls`` decide the clip, the smallest above which they do).  fl(U_hi - eps_u) + eps_u
+    can exceed U_hi by an ulp, which left the clip binary of every region cut there undecided."""
+    out = []
+    for t, test_below, test_above in ((u_lo + eps_u, lambda v: v - eps_u <= u_lo, lambda v: v - eps_u >= u_lo),
+                                      (u_hi - eps_u, lambda v: v + eps_u <= u_hi, lambda v: v + eps_u >= u_hi)):
+        below, above = t.copy(), t.copy()
+        for _ in range(4):  # an ulp or two suffices
+            below = np.where(test_below(below), below, np.nextafter(below, -np.inf))
+            above = np.where(test_above(above), above, np.nextafter(above, np.inf))
+        out.append((t, below, above))
+    return out
 
 
 def restrict_controls(d: MilpData, lo: np.ndarray, hi: np.ndarray, u_lo, u_hi, eps_u) -> MilpData:
@@ -99,3 +116,58 @@ def restrict_controls(d: MilpData, lo: np.ndarray, hi: np.ndarray, u_lo, u_hi, e
         col_hi[cols[zero & free]] = 0.0
         col_lo[cols[one & free & ~zero]] = 1.0
     return dataclasses.replace(d, col_lo=col_lo, col_hi=col_hi)
+
+
+def hint_point(model, a0x, b0x, controls, u_lo, u_hi, eps_u, eps_x) -> list:
+    """The MILP's variables at ``controls`` from the state box [a0x, b0x]: per stage, the hidden layers'
+    pre-activation intervals [hat a, hat b] and the box B_i (Props. 1-3, eqs. mip_input_u, mip_struct_linear,
+    mip_actual_reachable, in plain float64: a guess of the phases and faces, not a certificate)."""
+    out = []
+    lo, hi = np.asarray(a0x, float), np.asarray(b0x, float)
+    for u in controls:
+        lb = model.interval_bounds(np.concatenate([lo, np.maximum(u_lo, u - eps_u)]),
+                                   np.concatenate([hi, np.minimum(u_hi, u + eps_u)]))
+        o_lo, o_hi = lb.pre[-1]
+        lo, hi = o_lo - eps_x, o_hi + eps_x
+        out.append((lb.pre[:-1], lo, hi))
+    return out
+
+
+def fix_to_hint(d: MilpData, stages, point) -> tuple[MilpData, int]:
+    """``d`` with its neuron and obstacle binaries fixed as at the hint point (``hint_point``); returns the
+    new data and the number of obstacle slots left free.
+
+    Neurons: each unstable neuron's binary [hat a >= 0] (``formulation._compact_layer``) fixed to its value
+    at the point.  Obstacles: per active slot, the face binary (d1: B below the obstacle in a dimension, d2:
+    above) with the largest separation at the point is fixed to 1 and the slot's other faces to 0 -- only
+    when the point's box is separated from the (margin-grown) obstacle at all; a slot the plan does not
+    decide keeps its binaries.
+
+    Every fixing is a restriction (a subset of the MILP's feasible set, so every point is certified like any
+    other and never better than the full optimum); together with the region it turns the step into an LP
+    that still holds the hint point whenever that point is feasible.  It cuts off the optimum when the
+    optimum flips a neuron's phase against the hint's (a control moving hat a across 0 within the region)
+    or passes an obstacle on another face than the plan (e.g. the plan goes round a corner left, the
+    optimum right): the gap is measured in benchmarks/guard_speed.py."""
+    col_lo, col_hi = d.col_lo.copy(), d.col_hi.copy()
+    for stage, layer, un, dA in d.cols.get("relu", ()):
+        on = point[stage][0][layer][0][un] >= 0
+        free = col_lo[dA] < col_hi[dA]
+        col_lo[dA[on & free]] = 1.0
+        col_hi[dA[~on & free]] = 0.0
+    undecided = 0
+    for i, faces in enumerate(d.cols.get("faces", ())):
+        if faces is None:
+            continue
+        d1, d2 = faces
+        st, (_, lo, hi) = stages[i], point[i]
+        both = np.hstack([d1, d2])                                    # (K, 2 n_x)
+        sep = np.hstack([st.obs_lo - hi, lo - st.obs_hi])             # > 0: that face separates at the point
+        sep = np.where(col_hi[both] > col_lo[both], sep, -np.inf)     # faces the layout allows
+        best = np.argmax(sep, axis=1)
+        ok = sep[np.arange(len(sep)), best] > 0
+        undecided += int(np.count_nonzero(~ok & st.active))
+        for k in np.flatnonzero(ok):
+            col_hi[both[k]] = 0.0
+            col_lo[both[k, best[k]]] = col_hi[both[k, best[k]]] = 1.0
+    return dataclasses.replace(d, col_lo=col_lo, col_hi=col_hi), undecided
