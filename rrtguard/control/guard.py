@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import types
 
 import numpy as np
 
@@ -31,6 +32,7 @@ from ..model import ReluMLP
 from .certificate import certify_measured, stack_obstacles
 from .formulation import ENCODINGS, MilpSpec, StageData, StepData, assemble
 from .layout_cache import LayoutCache
+from .phase_lp import PhaseLpSolver, phase_lp
 from .reach import Reach
 from .result import GuardResult, GuardStatus, describe_exception
 from .solver import TOL
@@ -140,6 +142,7 @@ class SafetyGuard:
         self.mip_start = False  # a hint as HiGHS MIP start (measured slower: HiGHS completes it by a sub-MIP)
         #: with a trust region, first the LP with every binary fixed as at the hint (``trust.fix_to_hint``)
         self.trust_lp = True
+        self._phase_solver = None
         self._make_backend(self.n_slots)
         self.build_ms = (time.perf_counter() - t0) * 1e3
 
@@ -333,8 +336,10 @@ class SafetyGuard:
         d = self.trust if trust is None else self._trust_width(trust, "guard.solve: trust")
         if d is not None:
             regions = control_regions(self.control_box, self.eps_u, H, d)
-            if self.trust_lp:  # the LP of the hint's phases and faces first (``trust.fix_to_hint``)
-                r = self._run(t0, meas, x_refs, None, H, regions, fix=True)
+            if self.trust_lp:  # the LP of the hint's phases and faces first (``phase_lp``, ``trust.fix_to_hint``)
+                decided, r = self._run_phase_lp(t0, meas, x_refs, H, regions)
+                if not decided:  # an obstacle the plan does not decide: the MILP with the other binaries fixed
+                    r = self._run(t0, meas, x_refs, None, H, regions, fix=True)
                 if r.ok:
                     return dataclasses.replace(r, message="optimal for the LP of the hint's phases and faces in "
                                                           "the trust region around the hint")
@@ -342,6 +347,35 @@ class SafetyGuard:
             if r.ok:
                 return dataclasses.replace(r, message="optimal within the trust region around the hint")
         return self._run(t0, meas, x_refs, None, H)
+
+    def _run_phase_lp(self, t0, meas: MeasuredSet, x_refs, hint, regions):
+        """(decided, result): the trust region's LP with every phase and face fixed as at the hint, in closed
+        form (``phase_lp``); decided is False when the hint point does not decide it (then result is None)."""
+        if meas.empty:
+            return False, None
+        U = self.control_box
+        step, n_obs, _ = self._build_step(meas.lower, meas.upper, x_refs, None, regions[2:])
+        if step is None:
+            return False, None
+        point = hint_point(self.model, meas.lower, meas.upper, np.clip(hint, regions[0], regions[1]), U.lower,
+                           U.upper, self.eps_u, self.eps_x)
+        lp = phase_lp(self.model, meas.lower, meas.upper, regions[0], regions[1], U.lower, U.upper, self.eps_u,
+                      self.eps_x, step.stages, point, self.weights)
+        if lp is None:
+            return False, None
+        if self._phase_solver is None:
+            self._phase_solver = PhaseLpSolver(_TOL, self.time_limit)
+        out = self._phase_solver.solve(lp)
+        if out.status != "optimal" or not np.all(np.isfinite(out.z)):
+            return True, self._fail(out.status if out.status != "optimal" else "error", out.message, t0, 0,
+                                    out.solver_ms, n_obs)
+        nv, nx = lp.n_v, self.n_x
+        v = out.z[:nv]
+        (m_lo, c_lo), (m_hi, c_hi) = lp.box0
+        z = np.concatenate([v, m_lo @ v + c_lo, m_hi @ v + c_hi])  # u, then B_1's endpoints (the MILP box)
+        cols = {"u": np.arange(nv).reshape(self.horizon, self.n_u), "x_lo": nv + np.arange(nx)[None],
+                "x_hi": nv + nx + np.arange(nx)[None]}
+        return True, self._certified(t0, z, types.SimpleNamespace(cols=cols), out, meas, x_refs, None, 0, n_obs)
 
     def filter(self, y, eps_y, u_nominal, prior: Box | None = None) -> GuardResult:
         """The certified control whose first entry u_k is closest to ``u_nominal`` (weighted l1, weights
