@@ -123,14 +123,17 @@ def _guarded_control(platform: Platform, guard, meas, x_ref, res: TrackResult, o
     t0 = time.perf_counter()
     # the last plan's tail centres the guard's trust region, when it has one (SafetyGuard.solve)
     xr = x_ref if len(x_ref) > 1 else x_ref[0]
+    # without a certified control there, the shifted tail, and only without that the full MILP (seconds at N = 10)
     sol = (guard.solve(meas.y, meas.eps_y, xr) if tail is None or not len(tail) else
-           guard.solve(meas.y, meas.eps_y, xr, hint=tail))
+           guard.solve(meas.y, meas.eps_y, xr, hint=tail, full=False))
     used_prior = None
-    if sol.status in ("infeasible", "uncertified") and tail is not None and len(tail):
+    if sol.status in ("infeasible", "uncertified", "timeout") and tail is not None and len(tail):
         kept = guard.recertify(meas.y, meas.eps_y, tail, prior)
         if kept.ok:
             sol, used_prior = kept, prior
             res.fallback_steps += 1
+        else:
+            sol = guard.solve(meas.y, meas.eps_y, xr)
     res.guard_ms.append((time.perf_counter() - t0) * 1e3)
     if sol.status == "error":
         return sol, (RunStatus.ERROR, f"the guard failed: {sol.message}")

@@ -127,3 +127,19 @@ def test_clip_decided_in_float(seed, face, delta):
     assert lo <= hi
     for zero, one in ((lo - eps >= U.lower, hi - eps <= U.lower), (hi + eps <= U.upper, lo + eps >= U.upper)):
         assert zero | one
+
+
+@settings(max_examples=20, **SETTINGS)
+@given(seed=st.integers(0, 10**6), N=st.sampled_from([2, 3]), n_obs=st.integers(0, 3))
+def test_without_full_the_trust_region_alone_answers(seed, N, n_obs):
+    """solve(hint, full=False) is the trust region's answer: the same certified control as with full=True when
+    the region has one, else a failure naming the region (the closed loop then tries the shifted tail)."""
+    p = random_problem(seed, 2, (4,), n_obs)
+    g = make_guard(p, horizon=N)
+    hint = np.random.default_rng(seed).uniform(-1, 1, (N, 2))
+    a = g.solve(p["y"], p["eps_y"], p["x_ref"], hint=hint, trust=0.05)
+    b = g.solve(p["y"], p["eps_y"], p["x_ref"], hint=hint, trust=0.05, full=False)
+    if a.ok and "trust region" in a.message:
+        assert b.ok and np.array_equal(a.controls, b.controls)
+    else:
+        assert not b.ok and "no certified control in the trust region" in b.message, b.message

@@ -144,9 +144,12 @@ def test_horizon_trace_records_and_plots_predicted_boxes(tmp_path):
     plan = pf.plan(seed=1)
     tr = track(pf, plan.reference, seed=0, max_steps=40)
     recs = tr.trace_json()
-    assert recs and all(np.asarray(r["pred_lower"]).shape == (3, 2) for r in recs)
+    # a step that applied the shifted tail of the last plan (no objective) holds that tail's boxes
+    assert recs and all(np.asarray(r["pred_lower"]).shape == (3, 2) for r in recs if r.get("objective") is not None)
+    assert all(len(r.get("pred_lower") or [0]) <= 2 for r in recs if r.get("objective") is None)
     for r in recs:
-        assert r["pred_lower"][0] == r["box_lower"] and r["pred_upper"][0] == r["box_upper"]
+        if "pred_lower" in r:  # absent for a one-box tail
+            assert r["pred_lower"][0] == r["box_lower"] and r["pred_upper"][0] == r["box_upper"]
     from rrtguard.plotting import plot_track
 
     out = plot_track(pf, plan, tr, tmp_path / "track.png")

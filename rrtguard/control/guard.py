@@ -303,7 +303,8 @@ class SafetyGuard:
             return a
         return np.broadcast_to(as_vector(x_ref, "guard.solve: x_ref", self.n_x), (self.horizon, self.n_x))
 
-    def solve(self, y, eps_y, x_ref, prior: Box | None = None, *, hint=None, trust=None) -> GuardResult:
+    def solve(self, y, eps_y, x_ref, prior: Box | None = None, *, hint=None, trust=None,
+              full: bool = True) -> GuardResult:
         """One guard step; bad input raises ValueError, solver trouble gives status "error" and a hit time limit
         "timeout" (never raises, never returns an uncertified control).
 
@@ -315,18 +316,22 @@ class SafetyGuard:
         hint: controls to start from (1 to N rows, e.g. the last plan shifted, ``trust.shifted_plan``): the
         centre of the trust region below (alone it changes nothing unless ``mip_start`` is set).
         trust: with a hint, a fraction of U's width per control dimension (or one for all; default the
-        guard's ``trust``): first the MILP restricted to u_i in hint_i +- trust (U_hi - U_lo) (``trust``:
+        guard's ``trust``): first the step restricted to u_i in hint_i +- trust (U_hi - U_lo) (``trust``:
         much faster at long horizons, but a restriction that can miss the optimum; its result says so in
-        ``message``), then the full MILP when that gives no certified control.  Without ``trust`` the
+        ``message``) -- the LP of the hint's phases and faces (``phase_lp``; with ``trust_lp``), else the
+        region's MILP -- then the full MILP when that gives no certified control.  Without ``trust`` the
         hint is only a MIP start (when ``mip_start`` is set; off by default, it was measured slower).
+        full: False skips that full MILP (seconds at long horizons) and returns the trust region's failure,
+        for a caller with a cheaper certified fallback (the closed loop: the shifted tail, ``recertify``).
 
         Every vector argument has exactly n entries (no scalar broadcasting; ``boxes.as_vector``)."""
         t0 = time.perf_counter()
         meas = self._measure(y, eps_y, prior, "guard.solve")
         x_refs = self._x_refs(x_ref)
-        return self._in_c(self._solve(t0, meas, x_refs, hint, trust), "solve", y, eps_y, x_refs[0], prior=prior)
+        return self._in_c(self._solve(t0, meas, x_refs, hint, trust, full), "solve", y, eps_y, x_refs[0],
+                          prior=prior)
 
-    def _solve(self, t0, meas: MeasuredSet, x_refs, hint, trust) -> GuardResult:
+    def _solve(self, t0, meas: MeasuredSet, x_refs, hint, trust, full=True) -> GuardResult:
         """``solve`` after its input checks: the trust region around the hint first when there is one."""
         if hint is None:
             if trust is not None:
@@ -341,11 +346,13 @@ class SafetyGuard:
                 if not decided:  # an obstacle the plan does not decide: the MILP with the other binaries fixed
                     r = self._run(t0, meas, x_refs, None, H, regions, fix=True)
                 if r.ok:
-                    return dataclasses.replace(r, message="optimal for the LP of the hint's phases and faces in "
-                                                          "the trust region around the hint")
+                    what = "the LP of the hint's phases and faces" if decided else "the hint's fixed binaries"
+                    return dataclasses.replace(r, message=f"optimal for {what} in the trust region around the hint")
             r = self._run(t0, meas, x_refs, None, H, regions)
             if r.ok:
                 return dataclasses.replace(r, message="optimal within the trust region around the hint")
+            if not full:
+                return dataclasses.replace(r, message=f"no certified control in the trust region: {r.message}")
         return self._run(t0, meas, x_refs, None, H)
 
     def _run_phase_lp(self, t0, meas: MeasuredSet, x_refs, hint, regions):
