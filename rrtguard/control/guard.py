@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import types
 
 import numpy as np
 
@@ -31,10 +32,11 @@ from ..model import ReluMLP
 from .certificate import certify_measured, stack_obstacles
 from .formulation import ENCODINGS, MilpSpec, StageData, StepData, assemble
 from .layout_cache import LayoutCache
+from .phase_lp import PhaseLpSolver, phase_lp
 from .reach import Reach
 from .result import GuardResult, GuardStatus, describe_exception
 from .solver import TOL
-from .trust import control_regions, plan_hint, restrict_controls
+from .trust import control_regions, fix_to_hint, hint_point, plan_hint, restrict_controls
 from .vertex import VertexSolver
 
 __all__ = ["SafetyGuard", "GuardResult", "GuardStatus", "BACKENDS"]
@@ -139,6 +141,9 @@ class SafetyGuard:
         self._layouts = LayoutCache(_MAX_LAYOUTS)
         self._backend = None
         self.mip_start = False  # a hint as HiGHS MIP start (measured slower: HiGHS completes it by a sub-MIP)
+        #: with a trust region, first the LP with every binary fixed as at the hint (``trust.fix_to_hint``)
+        self.trust_lp = True
+        self._phase_solver = None
         self._make_backend(self.n_slots)
         # horizon 1, one or two controls: the exact vertex enumeration first, the MILP when it does not apply
         self._vertex = (VertexSolver(model, control_box.lower, control_box.upper, self.eps_u, self.eps_x)
@@ -302,7 +307,8 @@ class SafetyGuard:
             return a
         return np.broadcast_to(as_vector(x_ref, "guard.solve: x_ref", self.n_x), (self.horizon, self.n_x))
 
-    def solve(self, y, eps_y, x_ref, prior: Box | None = None, *, hint=None, trust=None) -> GuardResult:
+    def solve(self, y, eps_y, x_ref, prior: Box | None = None, *, hint=None, trust=None,
+              full: bool = True) -> GuardResult:
         """One guard step; bad input raises ValueError, solver trouble gives status "error" and a hit time limit
         "timeout" (never raises, never returns an uncertified control).
 
@@ -314,18 +320,22 @@ class SafetyGuard:
         hint: controls to start from (1 to N rows, e.g. the last plan shifted, ``trust.shifted_plan``): the
         centre of the trust region below (alone it changes nothing unless ``mip_start`` is set).
         trust: with a hint, a fraction of U's width per control dimension (or one for all; default the
-        guard's ``trust``): first the MILP restricted to u_i in hint_i +- trust (U_hi - U_lo) (``trust``:
+        guard's ``trust``): first the step restricted to u_i in hint_i +- trust (U_hi - U_lo) (``trust``:
         much faster at long horizons, but a restriction that can miss the optimum; its result says so in
-        ``message``), then the full MILP when that gives no certified control.  Without ``trust`` the
+        ``message``) -- the LP of the hint's phases and faces (``phase_lp``; with ``trust_lp``), else the
+        region's MILP -- then the full MILP when that gives no certified control.  Without ``trust`` the
         hint is only a MIP start (when ``mip_start`` is set; off by default, it was measured slower).
+        full: False skips that full MILP (seconds at long horizons) and returns the trust region's failure,
+        for a caller with a cheaper certified fallback (the closed loop: the shifted tail, ``recertify``).
 
         Every vector argument has exactly n entries (no scalar broadcasting; ``boxes.as_vector``)."""
         t0 = time.perf_counter()
         meas = self._measure(y, eps_y, prior, "guard.solve")
         x_refs = self._x_refs(x_ref)
-        return self._in_c(self._solve(t0, meas, x_refs, hint, trust), "solve", y, eps_y, x_refs[0], prior=prior)
+        return self._in_c(self._solve(t0, meas, x_refs, hint, trust, full), "solve", y, eps_y, x_refs[0],
+                          prior=prior)
 
-    def _solve(self, t0, meas: MeasuredSet, x_refs, hint, trust) -> GuardResult:
+    def _solve(self, t0, meas: MeasuredSet, x_refs, hint, trust, full=True) -> GuardResult:
         """``solve`` after its input checks: the trust region around the hint first when there is one."""
         if hint is None:
             if trust is not None:
@@ -334,10 +344,49 @@ class SafetyGuard:
         H = plan_hint(hint, self.horizon, self.control_box, "guard.solve: hint")
         d = self.trust if trust is None else self._trust_width(trust, "guard.solve: trust")
         if d is not None:
-            r = self._run(t0, meas, x_refs, None, H, control_regions(self.control_box, self.eps_u, H, d))
+            regions = control_regions(self.control_box, self.eps_u, H, d)
+            if self.trust_lp:  # the LP of the hint's phases and faces first (``phase_lp``, ``trust.fix_to_hint``)
+                decided, r = self._run_phase_lp(t0, meas, x_refs, H, regions)
+                if not decided:  # an obstacle the plan does not decide: the MILP with the other binaries fixed
+                    r = self._run(t0, meas, x_refs, None, H, regions, fix=True)
+                if r.ok:
+                    what = "the LP of the hint's phases and faces" if decided else "the hint's fixed binaries"
+                    return dataclasses.replace(r, message=f"optimal for {what} in the trust region around the hint")
+            r = self._run(t0, meas, x_refs, None, H, regions)
             if r.ok:
                 return dataclasses.replace(r, message="optimal within the trust region around the hint")
+            if not full:
+                return dataclasses.replace(r, message=f"no certified control in the trust region: {r.message}")
         return self._run(t0, meas, x_refs, None, H)
+
+    def _run_phase_lp(self, t0, meas: MeasuredSet, x_refs, hint, regions):
+        """(decided, result): the trust region's LP with every phase and face fixed as at the hint, in closed
+        form (``phase_lp``); decided is False when the hint point does not decide it (then result is None)."""
+        if meas.empty:
+            return False, None
+        U = self.control_box
+        step, n_obs, _ = self._build_step(meas.lower, meas.upper, x_refs, None, regions[2:])
+        if step is None:
+            return False, None
+        point = hint_point(self.model, meas.lower, meas.upper, np.clip(hint, regions[0], regions[1]), U.lower,
+                           U.upper, self.eps_u, self.eps_x)
+        lp = phase_lp(self.model, meas.lower, meas.upper, regions[0], regions[1], U.lower, U.upper, self.eps_u,
+                      self.eps_x, step.stages, point, self.weights)
+        if lp is None:
+            return False, None
+        if self._phase_solver is None:
+            self._phase_solver = PhaseLpSolver(_TOL, self.time_limit)
+        out = self._phase_solver.solve(lp)
+        if out.status != "optimal" or not np.all(np.isfinite(out.z)):
+            return True, self._fail(out.status if out.status != "optimal" else "error", out.message, t0, 0,
+                                    out.solver_ms, n_obs)
+        nv, nx = lp.n_v, self.n_x
+        v = out.z[:nv]
+        (m_lo, c_lo), (m_hi, c_hi) = lp.box0
+        z = np.concatenate([v, m_lo @ v + c_lo, m_hi @ v + c_hi])  # u, then B_1's endpoints (the MILP box)
+        cols = {"u": np.arange(nv).reshape(self.horizon, self.n_u), "x_lo": nv + np.arange(nx)[None],
+                "x_hi": nv + nx + np.arange(nx)[None]}
+        return True, self._certified(t0, z, types.SimpleNamespace(cols=cols), out, meas, x_refs, None, 0, n_obs)
 
     def filter(self, y, eps_y, u_nominal, prior: Box | None = None) -> GuardResult:
         """The certified control whose first entry u_k is closest to ``u_nominal`` (weighted l1, weights
@@ -412,7 +461,7 @@ class SafetyGuard:
             self._filter_backend = self._cvxpy_backend(self._filter_spec())
         return self._filter_backend if filtering else self._backend
 
-    def _run(self, t0, meas: MeasuredSet, x_refs, u_nom, hint=None, regions=None) -> GuardResult:
+    def _run(self, t0, meas: MeasuredSet, x_refs, u_nom, hint=None, regions=None, fix=False) -> GuardResult:
         if meas.empty:
             return self._fail("infeasible", meas.reason, t0)
         n_obs = 0
@@ -430,6 +479,10 @@ class SafetyGuard:
             if regions is not None:
                 U = self.control_box
                 data = restrict_controls(data, regions[0], regions[1], U.lower, U.upper, self.eps_u)
+                if fix:
+                    point = hint_point(self.model, meas.lower, meas.upper, np.clip(hint, regions[0], regions[1]),
+                                       U.lower, U.upper, self.eps_u, self.eps_x)
+                    data = fix_to_hint(data, step.stages, point)[0]
             n_bin = data.n_free_binaries()
             start = None if hint is None or not self.mip_start else (data.cols["u"].reshape(-1), hint.reshape(-1))
             solver = self._solver_for(u_nom is not None)
