@@ -151,11 +151,14 @@ def test_clip_fixings_are_exact_within_the_region(seed, N, hidden, n_obs, delta)
     g._backend.solve = lambda d, hint=None: caught.append(d) or solve(d, hint)
     hint = np.random.default_rng(seed).uniform(-1, 1, (N, 2))
     g.solve(p["y"], p["eps_y"], p["x_ref"], hint=hint, trust=delta)
+    lo, hi, _, _ = T.control_regions(p["U"], p["eps_u"], T.plan_hint(hint, N, p["U"], "hint"),
+                                     np.full(2, delta * 2.0))
+    # the region's MILP is the one whose controls are cut to the region (when its pre-bounds already prove the
+    # region empty, no MILP reaches the solver and the first one caught is the full MILP: nothing to compare)
+    caught = [d for d in caught if np.all(d.col_hi[d.cols["u"]] <= np.minimum(p["U"].upper, hi) + 1e-9)]
     if not caught:
         return
     d = caught[0]
-    lo, hi, _, _ = T.control_regions(p["U"], p["eps_u"], T.plan_hint(hint, N, p["U"], "hint"),
-                                     np.full(2, delta * 2.0))
     u = d.cols["u"]
     col_lo, col_hi = d.col_lo.copy(), d.col_hi.copy()
     for k in ("clip_lo", "clip_hi"):  # undo the fixings: the fast encoding's clip binaries are in [0, eps_u > 0]
