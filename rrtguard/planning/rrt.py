@@ -196,7 +196,13 @@ class ReachTree:
     Distances are l1 over ``len(weights)`` state dimensions ``dims`` scaled by ``weights``: the plane's two
     (``plane``, default (0, 1)), then the first other ones (the robot: x, y; the car: p_x, p_y and a heading
     term); ``pos_only=True`` in ``select`` / ``steer_from`` drops everything but the plane (used for goal
-    samples, whose other states are free)."""
+    samples, whose other states are free).
+
+    Every per-node quantity lives in a numpy array grown by doubling, among them the bounding box
+    [blo, bhi] of each node's reachable set in the metric's coordinates (the interval box for ``clip``, the box
+    around the safe unspent points R_ik for ``grid``): the l1 distance from a sample to that box is a lower
+    bound on its distance to the reachable set, so ``select`` scans every node at once and evaluates the exact
+    distance only for the few whose box can beat the best so far."""
 
     def __init__(self, model: ReluMLP, control_box: Box, safe: SafeSet, goal_safe: SafeSet, grid: np.ndarray,
                  steer: str = "grid", weights=(1.0, 1.0), capacity: int = 1024, plane=(0, 1)):
@@ -217,11 +223,7 @@ class ReachTree:
             raise ValueError("steer='clip' needs a planar model x+ = x + u (n_x == n_u == 2, plane (0, 1))")
         self.n = 0
         self._alloc(capacity)
-        self._kd = {}              # pos_only -> (cKDTree, nodes in it)
-        self.r_max = {False: 0.0, True: 0.0}   # largest l1 reach of a node (all metric dims / position only)
-        self.brute_limit = 1024    # trees up to this size are scanned whole in select
-        # the robot's box distance is cheap: search exactly; the car's point sets are not: the nearest 128 nodes
-        self.max_visit = 4096 if steer == "clip" else 128
+        self.chunk = 16            # select: the exact distance first for this many candidates of least lb
 
     def _alloc(self, cap: int) -> None:
         def grow(name, shape, fill, dtype=np.float64):
@@ -231,14 +233,22 @@ class ReachTree:
                 out[: old.shape[0]] = old
             setattr(self, name, out)
         grow("X", (cap, self.n_x), np.nan)
-        grow("Z", (cap, self.m), np.nan)                 # X scaled by the metric weights
         grow("ctrl", (cap, self.n_u), np.nan)
         grow("parent", (cap,), -1, np.int64)
-        grow("lo", (cap, 2), np.nan)
+        grow("lo", (cap, 2), np.nan)                     # clip: the interval box of the plane
         grow("hi", (cap, 2), np.nan)
-        grow("RZ", (cap, self.K, self.m), np.nan)        # reachable points R_ik, scaled
         grow("valid", (cap, self.K), False, bool)        # R_ik safe and not yet spent
         grow("alive", (cap,), False, bool)               # some R_ik still valid
+        # one row per metric dimension (numpy reduces a short last axis slowly): X scaled by the metric weights,
+        # and the bounding box of each node's reachable set, scaled (an empty box: +inf, -inf)
+        # and the reachable points R_ik scaled, RZt[d, i, k]
+        for name, fill, tail in (("Zt", np.nan, ()), ("blo", np.inf, ()), ("bhi", -np.inf, ()),
+                                 ("RZt", np.nan, (self.K,))):
+            out = np.full((self.m, cap) + tail, fill)
+            old = getattr(self, name, None)
+            if old is not None:
+                out[:, : old.shape[1]] = old
+            setattr(self, name, out)
         self.cap = cap
 
     def add(self, x: np.ndarray, parent: int, u: np.ndarray | None) -> int:
@@ -247,21 +257,35 @@ class ReachTree:
             self._alloc(2 * self.cap)
         i = self.n
         self.X[i], self.parent[i] = x, parent
-        self.Z[i] = x[self.dims] * self.w
+        self.Zt[:, i] = x[self.dims] * self.w
         if u is not None:
             self.ctrl[i] = u
-        lo, hi = self.model.interval_bounds(np.concatenate([x, self.U.lower]), np.concatenate([x, self.U.upper])).output
-        P = self.plane
-        self.lo[i], self.hi[i] = lo[P], hi[P]
-        R = self.model.step(np.broadcast_to(x, (self.K, self.n_x)), self.grid)
-        self.RZ[i], self.valid[i] = R[:, self.dims] * self.w, self.safe.contains(R)
+        R = self.model.step(np.broadcast_to(x, (self.K, self.n_x)), self.grid)   # one batched pass for all u_k
+        self.RZt[:, i], self.valid[i] = (R[:, self.dims] * self.w).T, self.safe.contains(R)
         self.alive[i] = self.valid[i].any()
-        reach = np.abs(self.RZ[i] - self.Z[i])
-        box = np.maximum(np.abs(lo[P] - x[P]), np.abs(hi[P] - x[P])).sum() if self.steer == "clip" else 0.0
-        self.r_max[False] = max(self.r_max[False], float(box), float(reach.sum(axis=1).max()))
-        self.r_max[True] = max(self.r_max[True], float(box), float(reach[:, :2].sum(axis=1).max()))
+        if self.steer == "clip":   # the robot: the interval box f~({x}, U) (Prop. 2 with the point x)
+            lo, hi = self.model.interval_bounds(np.concatenate([x, self.U.lower]),
+                                                np.concatenate([x, self.U.upper])).output
+            self.lo[i], self.hi[i] = lo[self.plane], hi[self.plane]
+            if self.alive[i]:
+                self.blo[:, i], self.bhi[:, i] = self.lo[i], self.hi[i]
+        elif self.alive[i]:
+            self._bound(i)
         self.n += 1
         return i
+
+    def _bound(self, i: int) -> None:
+        """Node i's bounding box of its valid reachable points (empty, +-inf, when none is left)."""
+        if self.steer == "clip":
+            if not self.alive[i]:
+                self.blo[:, i], self.bhi[:, i] = np.inf, -np.inf
+            return
+        v = self.valid[i]
+        if v.any():
+            pts = self.RZt[:, i, v]
+            self.blo[:, i], self.bhi[:, i] = pts.min(axis=1), pts.max(axis=1)
+        else:
+            self.blo[:, i], self.bhi[:, i] = np.inf, -np.inf
 
     def _dims(self, pos_only: bool) -> int:
         return 2 if pos_only else self.m
@@ -272,7 +296,9 @@ class ReachTree:
             d = np.maximum(np.maximum(self.lo[idx] - qz, qz - self.hi[idx]), 0.0).sum(axis=1)
             return np.where(self.alive[idx], d, np.inf)   # every sampled reachable point blocked or spent
         m = self._dims(pos_only)
-        d = np.abs(self.RZ[idx, :, :m] - qz[:m]).sum(axis=2)
+        d = np.abs(self.RZt[0, idx] - qz[0])
+        for j in range(1, m):
+            d += np.abs(self.RZt[j, idx] - qz[j])
         return np.where(self.valid[idx], d, np.inf).min(axis=1)
 
     @staticmethod
@@ -292,48 +318,45 @@ class ReachTree:
         """Shkolnik's rule: the node whose reachable set is l1-closest to the (scaled) sample qz among those whose
         set is closer to qz than the node itself; returns (i, d_reach, d_node) or (-1, inf, inf).
 
-        Small trees are scanned whole.  Larger ones visit nodes nearest-first through a k-d tree (l1) and stop
-        once no farther node can do better: d_reach(j) >= d_node(j) - r_max, r_max the largest reach of a node.
-        The visit is capped at ``max_visit`` nodes (then the sample is dropped), which only matters when no node
-        near q qualifies."""
+        Exact over the whole tree: the distance to a node's bounding box ``lb`` bounds its d_reach from below,
+        so only nodes with lb < d_node can qualify, and they are evaluated in increasing lb, a chunk at a time,
+        until the next lb exceeds the best d_reach found (ties in d_reach go to the nearer node)."""
         n, m = self.n, self._dims(pos_only)
-        qz = np.asarray(qz, dtype=np.float64)
-        if n <= self.brute_limit:
-            idx = slice(0, n)
-            d_node = np.abs(self.Z[:n, :m] - qz[:m]).sum(axis=1)
-            d_reach = self._reach_dist(idx, qz, pos_only)
-            i = self._best(d_reach, d_node)
-            if i < 0:
-                return -1, np.inf, np.inf
-            return i, float(d_reach[i]), float(d_node[i])
-        kd, kd_n = self._kd.get(pos_only, (None, 0))
-        if kd is None or n - kd_n > 256:
-            from scipy.spatial import cKDTree
-
-            kd, kd_n = cKDTree(self.Z[:n, :m].copy()), n
-            self._kd[pos_only] = (kd, kd_n)
-        recent = np.arange(kd_n, n)                      # nodes added since the last rebuild: scanned whole
-        best_i, best_r, best_n = -1, np.inf, np.inf
-        k = 32
-        while True:
-            kk = min(k, kd_n)
-            dd, ii = kd.query(qz[:m], k=kk, p=1)
-            ii, dd = np.atleast_1d(ii), np.atleast_1d(dd)
-            idx = np.concatenate([ii, recent]) if k == 32 else ii
-            d_node = np.abs(self.Z[idx, :m] - qz[:m]).sum(axis=1)
-            d_reach = self._reach_dist(idx, qz, pos_only)
-            j = self._best(d_reach, d_node)
-            if j >= 0 and (d_reach[j], d_node[j]) < (best_r, best_n):
-                best_i, best_r, best_n = int(idx[j]), float(d_reach[j]), float(d_node[j])
-            bound = dd[-1] - self.r_max[pos_only]   # no unvisited node has a reachable set closer than this
-            if kk >= kd_n or bound > best_r or (bound >= best_r and dd[-1] >= best_n) or k >= self.max_visit:
-                break
-            k *= 4
+        qz = np.asarray(qz, dtype=np.float64)[:m]
+        d_node, lb = np.zeros(n), np.zeros(n)
+        for d in range(m):   # per dimension over contiguous rows
+            q = qz[d]
+            d_node += np.abs(self.Zt[d, :n] - q)
+            lb += np.maximum(np.maximum(self.blo[d, :n] - q, q - self.bhi[d, :n]), 0.0)
+        cand = np.flatnonzero(lb < d_node)
+        if cand.size == 0:
+            return -1, np.inf, np.inf
+        if self.steer == "clip":   # the box is the reachable set: lb is d_reach
+            j = self._best(lb[cand], d_node[cand])
+            i = int(cand[j])
+            return i, float(lb[i]), float(d_node[i])
+        # the chunk of smallest lb first, then every other candidate whose lb does not exceed the best found
+        first = cand if cand.size <= self.chunk else cand[np.argpartition(lb[cand], self.chunk - 1)[: self.chunk]]
+        best_i, best_r, best_n = self._best_of(first, qz, d_node, pos_only)
+        if cand.size > self.chunk:
+            rest = cand[lb[cand] <= best_r]   # may repeat some of ``first``: harmless
+            if rest.size:
+                i, r, dn = self._best_of(rest, qz, d_node, pos_only)
+                if i >= 0 and (r, dn) < (best_r, best_n):
+                    best_i, best_r, best_n = i, r, dn
         return best_i, best_r, best_n
+
+    def _best_of(self, idx: np.ndarray, qz: np.ndarray, d_node: np.ndarray, pos_only: bool):
+        """(i, d_reach, d_node) of ``_best`` among nodes ``idx``, or (-1, inf, inf)."""
+        dr, dn = self._reach_dist(idx, qz, pos_only), d_node[idx]
+        j = self._best(dr, dn)
+        if j < 0:
+            return -1, np.inf, np.inf
+        return int(idx[j]), float(dr[j]), float(dn[j])
 
     def node_dist(self, i: int, qz: np.ndarray, pos_only: bool = False) -> float:
         m = self._dims(pos_only)
-        return float(np.abs(self.Z[i, :m] - qz[:m]).sum())
+        return float(np.abs(self.Zt[:m, i] - qz[:m]).sum())
 
     def steer_from(self, i: int, qz: np.ndarray, d_node: float, pos_only: bool = False):
         """A new safe node f~(x_i, u) toward qz and its control u, or None."""
@@ -345,17 +368,16 @@ class ReachTree:
                 return xn, u
         # the nearest unspent safe reachable point (spent so no later sample re-adds it)
         m = self._dims(pos_only)
-        d = np.where(self.valid[i], np.abs(self.RZ[i, :, :m] - qz[:m]).sum(axis=1), np.inf)
+        d = np.where(self.valid[i], np.abs(self.RZt[:m, i] - qz[:m, None]).sum(axis=0), np.inf)
         k = int(np.argmin(d))
         if not d[k] < d_node:
             return None
         self.valid[i, k] = False
         self.alive[i] = self.valid[i].any()
+        self._bound(i)
         u = self.grid[k].copy()
-        xn = self.model.step(x, u)   # recomputed alone: the edge is x_j = f~(x_i, u) exactly
-        if not self.safe.contains_point(xn):
-            return None
-        return xn, u
+        xn = self.model.step(x, u)   # recomputed alone: the edge is x_j = f~(x_i, u) exactly, not to BLAS rounding
+        return (xn, u) if self.safe.contains_point(xn) else None
 
     def _duplicate(self, x: np.ndarray) -> bool:
         return bool(np.any(np.all(np.abs(self.X[: self.n] - x) <= 1e-12, axis=1)))
@@ -370,7 +392,7 @@ class ReachTree:
                 if np.abs(xg[self.plane] - goal).sum() <= tol and self.goal_safe.contains_point(xg):
                     return xg, u
             return None
-        d = np.where(self.valid[i], np.abs(self.RZ[i, :, :2] - goal).sum(axis=1), np.inf)
+        d = np.where(self.valid[i], np.abs(self.RZt[:2, i] - goal[:, None]).sum(axis=0), np.inf)
         k = int(np.argmin(d))
         if not d[k] <= tol:
             return None
