@@ -1,203 +1,240 @@
-"""Reachability-guided RRT (rrtguard.planning) against OMPL's own oc.RRT on the same robot map.
+"""The RG-RRT (rrtguard.planning) against OMPL's kinodynamic planners on the same problems, interleaved per seed.
 
-Both solve the same problem: x+ = f~(x, u) = x + u with u in U = [-0.25, 0.25]^2, one control step per
-motion, nodes in the safe set with the same clearance, goal bias 0.05.  RG-RRT stops when the goal is in
-a node's reachable box (then reached exactly); oc.RRT stops within Euclidean 0.25 of the goal (one step).
-RG-RRT runs with extend 1 (Shkolnik's one step per sample) and 10 (the default).
-Prints, per planner, the success rate and the median / p90 of tree nodes, planning time and l1 path length.
+Every planner solves the same problem per map: the map's net f~ as the state propagator (one model step per call,
+``ompl_planner.simple_setup``), the RG-RRT's tree validity (``SafeSet``: X shrunk and the obstacles grown by the
+platform's clearance, the car's body filter; the start exempt), and the same goal region:
+* grid-steered systems (car, custom): the plane position within ``goal_tolerance`` (l1) of the goal, other states
+  free (a Python ``ob.GoalRegion`` for OMPL);
+* the robot (``steer = "clip"``): the RG-RRT stops once the goal is in a node's one-step box and steps onto it
+  exactly; the others stop at a state whose one-step box holds the goal (l_inf within U's half-width), and that
+  last step is added to their path.
 
-A custom-system map (``system = "custom"``, e.g. maps/di_inertia.toml) compares the RG-RRT with its platform's
-defaults against OMPL's kinodynamic oc.RRT, oc.KPIECE1 and oc.EST on the same problem: the same OMPL setup
-(``ompl_planner.simple_setup``: the net as the state propagator, one step per motion), the same validity (the
-RG-RRT's safe set with its clearance, X's bounds included) and the same goal region (l1 within goal_tolerance of
-the goal in the plane, the other states free, a Python ``ob.GoalRegion``).  oc.SST cannot be constructed in
-OMPL 2.0.1's Python bindings ("no constructor defined"), so it has no row.
+Planners, each with its own best settings (chosen by a sweep on di_inertia and the unicycle, 3 seeds; see the
+README's planner section):
+* RG-RRT: the platform's defaults, no ``[planner]`` table on the inertia maps;
+* oc.RRT: goal bias as the RG-RRT's, control duration 1-``k`` steps;
+* oc.KPIECE1, oc.EST: a projection onto the plane (``RealVectorOrthogonalProjectionEvaluator``), duration 1-``k``
+  (their goal bias and range are not exposed by the bindings: OMPL's defaults);
+* SST: our Python implementation (``benchmarks/sst.py``), since ``oc.SST`` has no constructor in OMPL 2.0.1's
+  Python bindings.
 
-    .venv/bin/python benchmarks/planner_compare.py [--map maps/robot_maze.toml] [--seeds 10] [--time-limit 60]
+Figures per planner: solved / seeds; median and p90 seconds over all seeds (an unsolved run counts as the time
+limit, so p90 is a lower bound when some failed); median tree nodes (OMPL: the tree's vertices, each up to ``k``
+model steps from its parent), median path steps (model steps from start to goal) and median plane length (l1
+over the path's model states), over the solved runs.  Time is the whole call: setup and solve.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/planner_compare.py [--maps maps/di_inertia.toml ...] [--seeds 10]
+        [--time-limit 60] [--planners RG-RRT,oc.RRT,...]
 """
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from rrtguard.model import robot_net
-from rrtguard.planning import PlanningError, plan
-from rrtguard.planning.rrt import SafeSet
-from rrtguard.systems import load_scenario
+sys.path.insert(0, str(Path(__file__).resolve().parent))   # sst.py next to this file
+
+from rrtguard.planning import PlanningError  # noqa: E402
+from rrtguard.planning.rrt import SafeSet, tree_weights  # noqa: E402
+from rrtguard.systems import load_scenario, make_platform  # noqa: E402
+
+MAPS = ["maps/robot_maze.toml", "maps/car_maze.toml", "maps/di_inertia.toml", "maps/unicycle.toml"]
+PLANNERS = ["RG-RRT", "oc.RRT", "oc.KPIECE1", "oc.EST", "SST (ours)"]
+#: the baselines' settings: the longest control duration k (steps); SST's radii in one-step reaches
+BEST = {"oc.RRT": {"k": 1}, "oc.KPIECE1": {"k": 10}, "oc.EST": {"k": 10},
+        "SST (ours)": {"k": 5, "delta_bn": 4.0, "delta_s": 1.0}}
 
 
-def ompl_rrt(sc, clearance: float, time_limit: float, goal_bias: float = 0.05):
-    from ompl import base as ob
-    from ompl import control as oc
+@dataclass
+class Run:
+    solved: bool
+    seconds: float
+    nodes: int = 0
+    steps: int = 0
+    length: float = float("nan")
 
-    safe = SafeSet(sc.state_box, sc.obstacles, clearance)
-    space = ob.RealVectorStateSpace(2)
-    b = ob.RealVectorBounds(2)
-    b.low, b.high = sc.state_box.lower.tolist(), sc.state_box.upper.tolist()
-    space.setBounds(b)
-    cspace = oc.RealVectorControlSpace(space, 2)
-    cb = ob.RealVectorBounds(2)
-    cb.low, cb.high = sc.control_box.lower.tolist(), sc.control_box.upper.tolist()
-    cspace.setBounds(cb)
-    ss = oc.SimpleSetup(cspace)
-    lo, hi, olo, ohi = safe.lower, safe.upper, safe.obs_lo, safe.obs_hi
 
-    def valid(s):   # same safe set as the RG-RRT, written out for speed (OMPL's control planners skip bounds)
-        x, y = s[0], s[1]
-        if not (lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1]):
-            return False
-        for k in range(olo.shape[0]):
-            if olo[k, 0] <= x <= ohi[k, 0] and olo[k, 1] <= y <= ohi[k, 1]:
-                return False
-        return True
+class Problem:
+    """One map's planning problem, shared by every planner."""
 
-    def propagate(s, u, duration, r):
-        r[0] = s[0] + u[0]
-        r[1] = s[1] + u[1]
+    def __init__(self, path: str):
+        self.sc = sc = load_scenario(path)
+        self.platform = p = make_platform(sc)
+        self.st = st = p.planner_settings
+        self.P = list(sc.plane)
+        full = any(f is not None for f in sc.full_obstacles)
+        obstacles = sc.state_obstacles() if full else sc.obstacles
+        filt = p.planner_filter() if st.body else None
+        self.safe = SafeSet(sc.state_box, obstacles, st.clearance, filt, plane=sc.plane)
+        self.goal = np.asarray(sc.goal, float)
+        self.clip = st.steer == "clip"
+        self.tol = float(np.min(sc.control_box.half_width)) if self.clip else float(st.goal_tolerance)
+        w = np.asarray(tree_weights(sc, p.model, st))
+        self.dims = self.P + [d for d in range(sc.state_box.dim) if d not in self.P][: w.size - 2]
+        self.w = w
+        # one step's reach in the metric (the plane's largest), the unit of SST's radii
+        from rrtguard.step_scales import step_reach
 
-    ss.setStateValidityChecker(valid)
-    ss.setStatePropagator(propagate)
-    si = ss.getSpaceInformation()
-    si.setPropagationStepSize(1.0)
-    si.setMinMaxControlDuration(1, 1)
-    start, goal = si.allocState(), si.allocState()
-    start[0], start[1] = float(sc.start[0]), float(sc.start[1])
-    goal[0], goal[1] = float(sc.goal[0]), float(sc.goal[1])
-    ss.setStartAndGoalStates(start, goal, 0.25)
-    p = oc.RRT(si)
-    p.setGoalBias(goal_bias)
-    ss.setPlanner(p)
+        self.reach = float(np.max(step_reach(p.model, sc.state_box, sc.control_box)[self.P]))
+
+    def valid(self, x) -> bool:   # the start is exempt, as in the RG-RRT
+        return bool(self.safe.contains_point(x)) or bool(np.allclose(x, self.sc.start))
+
+    def goal_dist(self, x) -> float:
+        d = np.abs(np.asarray(x)[self.P] - self.goal)
+        return float(d.max() if self.clip else d.sum())
+
+    def in_goal(self, x) -> bool:
+        return self.goal_dist(x) <= self.tol
+
+    def measure(self, X: np.ndarray) -> tuple[int, float]:
+        """(model steps, plane l1 length) of a path of model states; the robot's last step onto the goal added."""
+        X = np.asarray(X, float)
+        steps, length = len(X) - 1, float(np.abs(np.diff(X[:, self.P], axis=0)).sum())
+        if self.clip:
+            steps, length = steps + 1, length + float(np.abs(X[-1, self.P] - self.goal).sum())
+        return steps, length
+
+
+def run_rgrrt(pb: Problem, seed: int, time_limit: float) -> Run:
     t0 = time.perf_counter()
-    status = ss.solve(time_limit)
+    try:
+        r = pb.platform.plan(seed=seed, time_limit=time_limit, max_nodes=10**7)
+    except PlanningError:
+        return Run(False, time.perf_counter() - t0)
     dt = time.perf_counter() - t0
-    ok = status == ob.PlannerStatus.EXACT_SOLUTION
-    pd = ob.PlannerData(si)
-    ss.getPlannerData(pd)
-    n = pd.numVertices()
-    length = np.nan
-    if ok:
-        P = np.array([[s[0], s[1]] for s in ss.getSolutionPath().getStates()])
-        length = float(np.abs(np.diff(P, axis=0)).sum())
-    return ok, n, dt, length
+    return Run(True, dt, r.n_nodes, len(r.path) - 1, r.path_length_l1)
 
 
-def ompl_custom(platform, planner: str, seed_time_limit: float):
-    """One OMPL kinodynamic run on a custom map: (solved, tree nodes, seconds, l1 path length in the plane)."""
+def _setup(pb: Problem, k: int):
     from ompl import base as ob
-    from ompl import control as oc
 
     from rrtguard.planning.ompl_planner import simple_setup
 
-    sc, st = platform.scenario, platform.planner_settings
-    full = any(f is not None for f in sc.full_obstacles)
-    safe = SafeSet(sc.state_box, sc.state_obstacles() if full else sc.obstacles, st.clearance, plane=sc.plane)
-    P = list(sc.plane)
-    n_x = sc.state_box.dim
-
-    def valid(x):   # the RG-RRT's safe set (clearance included); the start is exempt, as in the RG-RRT
-        return bool(safe.contains_point(x)) or bool(np.allclose(x, sc.start))
-
-    ss = simple_setup(sc, platform.model, valid, st.goal_tolerance)
+    ss = simple_setup(pb.sc, pb.platform.model, pb.valid, pb.tol)
     si = ss.getSpaceInformation()
-    goal, tol = np.asarray(sc.goal, float), float(st.goal_tolerance)
+    si.setMinMaxControlDuration(1, int(k))
 
     class PlaneGoal(ob.GoalRegion):
         def distanceGoal(self, s):
-            return float(abs(s[P[0]] - goal[0]) + abs(s[P[1]] - goal[1]))
+            return pb.goal_dist([s[m] for m in range(pb.sc.state_box.dim)])
 
     g = PlaneGoal(si)
-    g.setThreshold(tol)
+    g.setThreshold(pb.tol + 1e-12)   # OMPL's test is strict (<)
     ss.setGoal(g)
-    p = {"oc.RRT": oc.RRT, "oc.KPIECE1": oc.KPIECE1, "oc.EST": oc.EST}[planner](si)
-    if hasattr(p, "setGoalBias"):
-        p.setGoalBias(st.goal_bias)
-    ss.setPlanner(p)
+    return ss, si, g
+
+
+def run_ompl(pb: Problem, name: str, time_limit: float) -> Run:
+    from ompl import base as ob
+    from ompl import control as oc
+
     t0 = time.perf_counter()
-    status = ss.solve(seed_time_limit)
+    k = BEST[name]["k"]
+    ss, si, _g = _setup(pb, k)
+    space = si.getStateSpace()
+    if name in ("oc.KPIECE1", "oc.EST"):   # their grid / density estimate over the plane
+        proj = ob.RealVectorOrthogonalProjectionEvaluator(space, pb.P)
+        space.registerDefaultProjection(proj)
+    p = {"oc.RRT": oc.RRT, "oc.KPIECE1": oc.KPIECE1, "oc.EST": oc.EST}[name](si)
+    if hasattr(p, "setGoalBias"):
+        p.setGoalBias(pb.st.goal_bias)
+    ss.setPlanner(p)
+    status = ss.solve(float(time_limit))
     dt = time.perf_counter() - t0
-    ok = status == ob.PlannerStatus.EXACT_SOLUTION
     pd = ob.PlannerData(si)
     ss.getPlannerData(pd)
-    length = np.nan
-    if ok:
-        X = np.array([[s[m] for m in range(n_x)] for s in ss.getSolutionPath().getStates()])
-        length = float(np.abs(np.diff(X[:, P], axis=0)).sum())
-    return ok, pd.numVertices(), dt, length
+    if status != ob.PlannerStatus.EXACT_SOLUTION:
+        return Run(False, dt, pd.numVertices())
+    path = oc.PathControl(ss.getSolutionPath())
+    path.interpolate()   # one state per model step
+    n_x = pb.sc.state_box.dim
+    X = np.array([[s[m] for m in range(n_x)] for s in path.getStates()])
+    return Run(True, dt, pd.numVertices(), *pb.measure(X))
 
 
-def compare_custom(sc, seeds: int, time_limit: float) -> None:
-    from rrtguard.systems import make_platform
+def run_sst(pb: Problem, seed: int, time_limit: float) -> Run:
+    from sst import PythonSST
 
-    platform = make_platform(sc)
-    rows = {"RG-RRT full": [], "RG-RRT plane": [], "oc.RRT": [], "oc.KPIECE1": [], "oc.EST": []}
-    for seed in range(seeds):
-        line = [f"seed {seed}:"]
-        for metric in ("full", "plane"):   # the default (full-state metric) and the plane-only metric
-            name = f"RG-RRT {metric}"
-            try:
-                r = platform.plan(seed=seed, time_limit=time_limit, max_nodes=10**7, metric=metric)
-                rows[name].append((r.n_nodes, r.plan_s, r.path_length_l1))
-                line.append(f"{name} {r.n_nodes} nodes {r.plan_s:.2f} s;")
-            except PlanningError:
-                line.append(f"{name} FAIL;")
-        for name in ("oc.RRT", "oc.KPIECE1", "oc.EST"):
-            ok, n, dt, L = ompl_custom(platform, name, time_limit)
-            if ok:
-                rows[name].append((n, dt, L))
-            line.append(f"{name} {n} nodes {dt:.2f} s {'ok' if ok else 'FAIL'};")
-        print(" ".join(line), flush=True)
-    st = platform.planner_settings
-    print(f"\n{sc.name}: {seeds} seeds, time limit {time_limit:.0f} s, clearance {st.clearance:.3g}, goal tolerance "
-          f"{st.goal_tolerance:.3g} (l1, plane)")
-    print(f"{'planner':17s} {'solved':>7s}   {'nodes':>8s} {'p90':>8s}   {'time s':>7s} {'p90':>7s}   {'l1 len':>7s}")
-    for name, r in rows.items():
-        print(f"{name:17s} {len(r):3d}/{seeds:<3d}   {stats(r)}")
+    t0 = time.perf_counter()
+    cfg = BEST["SST (ours)"]
+    ss, si, _g = _setup(pb, cfg["k"])
+    dims, w = pb.dims, pb.w
+
+    def scale(x):
+        return np.asarray(x, float)[dims] * w
+
+    r = pb.reach
+    p = PythonSST(si, pb.platform.model, pb.sc.control_box, pb.safe, scale, pb.in_goal, np.random.default_rng(seed),
+                  delta_bn=cfg["delta_bn"] * r, delta_s=cfg["delta_s"] * r, max_steps=cfg["k"])
+    ss.setPlanner(p)
+    ss.solve(float(time_limit))
+    dt = time.perf_counter() - t0
+    if p.path is None:
+        return Run(False, dt, p.n_nodes + 1)
+    return Run(True, dt, p.n_nodes + 1, *pb.measure(p.path))
 
 
-def stats(rows):
-    a = np.array(rows, dtype=float)
-    return (f"{np.median(a[:, 0]):8.0f} {np.percentile(a[:, 0], 90):8.0f}   {np.median(a[:, 1]):7.2f} "
-            f"{np.percentile(a[:, 1], 90):7.2f}   {np.nanmedian(a[:, 2]):7.1f}") if len(a) else "   (no successes)"
+def table(name: str, runs: dict[str, list[Run]], seeds: int, time_limit: float) -> str:
+    lines = [f"| {name} | solved | median s | p90 s | median nodes | median steps | median plane length |",
+             "|---|---|---|---|---|---|---|"]
+    for planner, rs in runs.items():
+        t = np.array([r.seconds if r.solved else max(r.seconds, time_limit) for r in rs])
+        ok = [r for r in rs if r.solved]
+        if ok:
+            tail = (f"{np.median([r.nodes for r in ok]):,.0f} | {np.median([r.steps for r in ok]):.0f} | "
+                    f"{np.median([r.length for r in ok]):.1f}")
+        else:
+            tail = "- | - | -"
+        lines.append(f"| {planner} | {len(ok)}/{len(rs)} | {np.median(t):.2f} | {np.percentile(t, 90):.2f} | {tail} |")
+    return "\n".join(lines)
 
 
-def main() -> None:
+def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--map", default="maps/robot_maze.toml")
+    ap.add_argument("--maps", nargs="+", default=MAPS)
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--time-limit", type=float, default=60.0)
-    args = ap.parse_args()
+    ap.add_argument("--planners", default=",".join(PLANNERS), help="comma-separated subset of " + ", ".join(PLANNERS))
+    args = ap.parse_args(argv)
+    planners = [s.strip() for s in args.planners.split(",") if s.strip()]
+    bad = [s for s in planners if s not in PLANNERS]
+    if bad:
+        ap.error(f"--planners: unknown {', '.join(bad)}; choose from {', '.join(PLANNERS)}")
     from ompl import util as ou
 
-    ou.RNG.setSeed(12345)   # once per process; oc.RRT runs then differ by the RNG's state
-    ou.setLogLevel(ou.LogLevel.LOG_WARN)
-    sc = load_scenario(args.map)
-    if sc.system == "custom":
-        compare_custom(sc, args.seeds, args.time_limit)
-        return
-    clearance = sc.planner.get("clearance", 0.2)
-    model = robot_net()
-    rows = {"RG-RRT extend 1": [], "RG-RRT extend 10": [], "oc.RRT": []}
-    for seed in range(args.seeds):
-        line = [f"seed {seed}:"]
-        for ext in (1, 10):
-            name = f"RG-RRT extend {ext}"
-            try:
-                r = plan(sc, model, seed=seed, time_limit=args.time_limit, extend=ext)
-                rows[name].append((r.n_nodes, r.plan_s, r.path_length_l1))
-                line.append(f"{name} {r.n_nodes} nodes {r.plan_s:.2f} s;")
-            except PlanningError:
-                line.append(f"{name} FAIL;")
-        ok, n, dt, L = ompl_rrt(sc, clearance, args.time_limit)
-        if ok:
-            rows["oc.RRT"].append((n, dt, L))
-        line.append(f"oc.RRT {n} nodes {dt:.2f} s {'ok' if ok else 'FAIL'}")
-        print(" ".join(line), flush=True)
-    print(f"\n{sc.name}: {args.seeds} seeds, time limit {args.time_limit:.0f} s, clearance {clearance}")
-    print(f"{'planner':17s} {'solved':>7s}   {'nodes':>8s} {'p90':>8s}   {'time s':>7s} {'p90':>7s}   {'l1 len':>7s}")
-    for name, r in rows.items():
-        print(f"{name:17s} {len(r):3d}/{args.seeds:<3d}   {stats(r)}")
+    ou.RNG.setSeed(12345)   # once per process; the OMPL runs then differ by the RNG's state
+    ou.setLogLevel(ou.LogLevel.LOG_ERROR)
+    print(f"load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} cores)",
+          flush=True)
+    tables = []
+    for path in args.maps:
+        pb = Problem(path)
+        runs = {name: [] for name in planners}
+        for seed in range(args.seeds):
+            line = [f"{pb.sc.name} seed {seed}:"]
+            for name in planners:   # interleaved per seed, so load drifts hit every planner alike
+                if name == "RG-RRT":
+                    r = run_rgrrt(pb, seed, args.time_limit)
+                elif name == "SST (ours)":
+                    r = run_sst(pb, seed, args.time_limit)
+                else:
+                    r = run_ompl(pb, name, args.time_limit)
+                runs[name].append(r)
+                line.append(f"{name} {'ok' if r.solved else 'FAIL'} {r.seconds:.2f} s {r.nodes} nodes;")
+            print(" ".join(line), flush=True)
+        st = pb.st
+        head = (f"{pb.sc.name} ({path}): {args.seeds} seeds, time limit {args.time_limit:g} s, clearance "
+                f"{st.clearance:.3g}, goal {'l_inf' if pb.clip else 'l1'} within {pb.tol:.3g} in the plane")
+        tables.append(head + "\n\n" + table("planner", runs, args.seeds, args.time_limit))
+        print("\n" + tables[-1] + "\n", flush=True)
+    print(f"load average at end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print("\n\n".join(tables))
 
 
 if __name__ == "__main__":

@@ -4,7 +4,8 @@ Plain numpy over a ``ReluMLP`` f~ and the boxes X, U; sampled (seeded, so reprod
 * ``step_reach``: the largest change |f~(x, u)_d - x_d| over X x U -- the planner's full-state metric
   (``planning.rrt.metric_weights``) and the custom systems' waypoint popping use it;
 * ``stopping_distance``: how far the plane position runs on while braking as hard as the grid of controls allows,
-  simulated from X's corners -- the planner's default clearance for custom systems;
+  simulated from X's corners -- the planner's default clearance for custom systems; ``stopping_steps``, the
+  steps that takes -- the planner's default ``hold`` for custom systems;
 * ``control_authority``: how far the control alone moves f~(x, .)_d at a fixed x, the half-width of the interval
   image of {x} x U (Prop. 2 with a point x), its median over X -- the guard's objective weights use it.
 """
@@ -15,7 +16,7 @@ import numpy as np
 from .boxes import Box
 from .model import ReluMLP
 
-__all__ = ["step_reach", "control_authority", "stopping_distance"]
+__all__ = ["step_reach", "control_authority", "stopping_distance", "stopping_steps"]
 
 
 def step_reach(model: ReluMLP, state_box: Box, control_box: Box, n: int = 2048) -> np.ndarray:
@@ -47,6 +48,20 @@ def stopping_distance(model: ReluMLP, state_box: Box, control_box: Box, plane=(0
     largest total l2 distance.  The
     double integrator with |a| <= 1, dt = 0.1 from 1 m/s: 0.09 + 0.08 + ... + 0.01 = 0.45 m.  A greedy estimate by
     simulation of the net, not a bound; the heading of a unicycle, say, does not count (it moves no position)."""
+    return _braking(model, state_box, control_box, plane, n, max_steps, grid)[0]
+
+
+def stopping_steps(model: ReluMLP, state_box: Box, control_box: Box, plane=(0, 1), n: int = 64,
+                   max_steps: int = 200, grid: int = 5) -> int:
+    """The most steps braking takes in ``stopping_distance``'s simulation (0 for a system that never moves the
+    plane on its own): the double integrator with |a| <= 1, dt = 0.1 from 1 m/s, 9 steps of 0.09 ... 0.01 m.
+    The planner's default ``hold`` for custom systems: one held motion about as long as a stop."""
+    return _braking(model, state_box, control_box, plane, n, max_steps, grid)[1]
+
+
+def _braking(model: ReluMLP, state_box: Box, control_box: Box, plane, n: int, max_steps: int,
+             grid: int) -> tuple[float, int]:
+    """(``stopping_distance``, ``stopping_steps``) from one braking simulation."""
     rng = np.random.default_rng(0)
     corners = state_box.corners()
     corners = corners[rng.permutation(len(corners))[:64]]
@@ -56,7 +71,7 @@ def stopping_distance(model: ReluMLP, state_box: Box, control_box: Box, plane=(0
     P = [int(plane[0]), int(plane[1])]
     # stopped: a step moves less than 5% of the largest one-step reach (a coarse grid may never reach rest exactly)
     stop = 0.05 * float(np.max(step_reach(model, state_box, control_box)[P]))
-    total = np.zeros(len(x))
+    total, steps = np.zeros(len(x)), np.zeros(len(x), dtype=np.int64)
     prev = np.full(len(x), np.inf)
     moving = np.ones(len(x), dtype=bool)
     for _ in range(max_steps):
@@ -72,7 +87,8 @@ def stopping_distance(model: ReluMLP, state_box: Box, control_box: Box, plane=(0
         # oscillating about rest) or moves less than ``stop``; that step is not counted
         done = (best >= prev[idx]) | (best < stop)
         total[idx[~done]] += best[~done]
+        steps[idx[~done]] += 1
         prev[idx] = best
         x[idx] = np.clip(nxt[np.arange(len(xm)), k], state_box.lower, state_box.upper)
         moving[idx[done]] = False
-    return float(np.max(total))
+    return float(np.max(total)), int(np.max(steps))

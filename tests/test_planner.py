@@ -414,3 +414,45 @@ def test_state_filter_is_enforced_on_every_node(tmp_path):
     r = rrt_plan(sc, robot_net(), RobotPlatform.planner_defaults.resolve(sc.planner), seed=0, state_filter=banned)
     assert np.all(banned(r.nodes[1:]))
     check_tree(sc, robot_net(), r, clearance=0.2, goal_tol=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n_nodes=st.integers(1, 400), pos_only=st.booleans())
+def test_grid_selection_matches_brute_force_on_random_nets(seed, n_nodes, pos_only):
+    # a random 4-2 ReLU net, a random metric and a tree of up to 400 nodes, some reachable points spent: select
+    # (bounding-box pruning, chunked exact distances) gives the brute-force Shkolnik choice over every node
+    from rrtguard.model import ReluMLP
+
+    rng = np.random.default_rng(seed)
+    n_x, n_u, h = 4, 2, 8
+    net = ReluMLP([(rng.normal(size=(h, n_x + n_u)), rng.normal(size=h)),
+                   (np.hstack([np.eye(n_x), np.zeros((n_x, h - n_x))]) + 0.1 * rng.normal(size=(n_x, h)),
+                    np.zeros(n_x))])
+    X, U = Box([-3] * n_x, [3] * n_x), Box([-1] * n_u, [1] * n_u)
+    safe = SafeSet(X, [Box([-0.5, -0.5], [0.5, 0.5])], 0.0)
+    w = (1.0, 1.0) + tuple(rng.uniform(0, 3, 2))
+    tree = ReachTree(net, U, safe, safe, control_grid(U, 3), steer="grid", weights=w, capacity=8)
+    for p in X.sample(rng, n_nodes):
+        tree.add(p, -1, None)
+    spent = rng.random(tree.valid[: tree.n].shape) < 0.3
+    for i in np.flatnonzero(spent.any(axis=1)):
+        tree.valid[i] &= ~spent[i]
+        tree.alive[i] = tree.valid[i].any()
+        tree._bound(i)
+    m = 2 if pos_only else 4
+    for q in X.sample(rng, 5):
+        qz = tree.scale(q)
+        i, d_reach, d_node = tree.select(qz, pos_only)
+        Z = tree.X[: tree.n][:, tree.dims] * tree.w
+        R = net.step(np.repeat(tree.X[: tree.n], tree.K, axis=0), np.tile(tree.grid, (tree.n, 1)))
+        RZ = (R[:, tree.dims] * tree.w).reshape(tree.n, tree.K, 4)
+        dn = np.abs(Z[:, :m] - qz[:m]).sum(axis=1)
+        dr = np.where(tree.valid[: tree.n], np.abs(RZ[:, :, :m] - qz[:m]).sum(axis=2), np.inf).min(axis=1)
+        ok = dr < dn
+        if not ok.any():
+            assert i == -1
+            continue
+        assert ok[i] and d_reach == pytest.approx(dr[ok].min(), abs=1e-9)
+        assert d_node == pytest.approx(dn[i], abs=1e-12)
+        ties = ok & (np.abs(dr - dr[ok].min()) <= 1e-9)
+        assert dn[i] == pytest.approx(dn[ties].min(), abs=1e-9)   # a tie in d_reach goes to the nearer node

@@ -103,11 +103,17 @@ class ReachabilityGuidedRRT(ob.Planner):
         return goal_pos, float(goal.getThreshold())
 
     def _try_goal(self, i: int, goal: np.ndarray, tol: float) -> bool:
-        hit = self.tree.goal_step(i, goal, tol)
+        hit = self.tree.goal_steps(i, goal, tol)
         if hit is None:
             return False
-        self.goal_node = self.tree.add(hit[0], i, hit[1])
+        self.goal_node = self._add_motion(i, *hit)
         return True
+
+    def _add_motion(self, i: int, states: np.ndarray, u: np.ndarray) -> int:
+        """Add the states of one held motion from node i (one model step each); the last gets a reachable set."""
+        for x in states[:-1]:
+            i = self.tree.add(x, i, u, reach=False)
+        return self.tree.add(states[-1], i, u)
 
     def solve(self, ptc):
         query = self._query()
@@ -129,10 +135,10 @@ class ReachabilityGuidedRRT(ob.Planner):
             for _ in range(self.extend):
                 if i < 0 or tree.n >= self.max_nodes:
                     break
-                new = tree.steer_from(i, q, d_node, pos_only)
+                new = tree.extend_from(i, q, d_node, pos_only)
                 if new is None:
                     break
-                i = tree.add(new[0], i, new[1])
+                i = self._add_motion(i, *new)
                 solved = self._try_goal(i, goal, tol)
                 d_node = tree.node_dist(i, q, pos_only)
                 if solved or d_node <= 1e-12:

@@ -31,7 +31,7 @@ from .paths import dijkstra_path, edge_weights_l1, path_length_l1
 from .settings import PlannerSettings
 
 __all__ = ["PlanResult", "PlanningError", "SafeSet", "ReachTree", "plan", "control_grid", "boxes_filter",
-           "metric_weights"]
+           "metric_weights", "tree_weights"]
 
 
 class PlanningError(RuntimeError):
@@ -184,6 +184,16 @@ def metric_weights(reach: np.ndarray, plane) -> tuple[float, ...]:
     return (1.0, 1.0) + tuple(r_plane / reach[d] if reach[d] > 0 else 0.0 for d in others)
 
 
+
+def tree_weights(scenario: Scenario, model: ReluMLP, st: PlannerSettings) -> tuple[float, ...]:
+    """The tree metric's weights for ``st.metric``: "full" every state scaled by its one-step reach
+    (``metric_weights``), "plane" the plane plus ``heading_weight`` on the third state when > 0."""
+    if st.metric == "full":
+        return metric_weights(step_reach(model, scenario.state_box, scenario.control_box), scenario.plane)
+    hw = float(st.heading_weight)
+    return (1.0, 1.0) + ((hw,) if scenario.state_box.dim >= 3 and hw > 0 else ())
+
+
 def control_grid(control_box: Box, n: int = 5) -> np.ndarray:
     """An n^m grid over U including its corners, shape (n^m, m)."""
     axes = [np.linspace(lo, hi, n) for lo, hi in zip(control_box.lower, control_box.upper)]
@@ -205,7 +215,7 @@ class ReachTree:
     distance only for the few whose box can beat the best so far."""
 
     def __init__(self, model: ReluMLP, control_box: Box, safe: SafeSet, goal_safe: SafeSet, grid: np.ndarray,
-                 steer: str = "grid", weights=(1.0, 1.0), capacity: int = 1024, plane=(0, 1)):
+                 steer: str = "grid", weights=(1.0, 1.0), capacity: int = 1024, plane=(0, 1), hold: int = 1):
         if steer not in ("clip", "grid"):
             raise ValueError(f"steer must be 'clip' or 'grid', got {steer!r}")
         self.model, self.U, self.safe, self.goal_safe = model, control_box, safe, goal_safe
@@ -221,6 +231,9 @@ class ReachTree:
         self.dims = self.plane + [d for d in range(self.n_x) if d not in self.plane][: self.m - 2]
         if steer == "clip" and not (self.n_x == self.n_u == self.m == 2 and self.plane == [0, 1]):
             raise ValueError("steer='clip' needs a planar model x+ = x + u (n_x == n_u == 2, plane (0, 1))")
+        self.hold = int(hold)
+        if self.hold < 1 or (steer == "clip" and self.hold != 1):
+            raise ValueError(f"hold must be an integer >= 1 (1 with steer='clip'), got {hold!r}")
         self.n = 0
         self._alloc(capacity)
         self.chunk = 16            # select: the exact distance first for this many candidates of least lb
@@ -236,6 +249,9 @@ class ReachTree:
         grow("ctrl", (cap, self.n_u), np.nan)
         grow("parent", (cap,), -1, np.int64)
         grow("lo", (cap, 2), np.nan)                     # clip: the interval box of the plane
+        grow("glo", (cap, 2), np.inf)                    # hold > 1: the plane box around every held trajectory
+        grow("tk", (cap, self.K), 1, np.int64)           # hold > 1: steps of R_ik, u_k's longest safe prefix
+        grow("ghi", (cap, 2), -np.inf)
         grow("hi", (cap, 2), np.nan)
         grow("valid", (cap, self.K), False, bool)        # R_ik safe and not yet spent
         grow("alive", (cap,), False, bool)               # some R_ik still valid
@@ -251,8 +267,10 @@ class ReachTree:
             setattr(self, name, out)
         self.cap = cap
 
-    def add(self, x: np.ndarray, parent: int, u: np.ndarray | None) -> int:
-        """Insert node x (reached from ``parent`` with ``u``) and compute its reachable set F~({x}, U)."""
+    def add(self, x: np.ndarray, parent: int, u: np.ndarray | None, reach: bool = True) -> int:
+        """Insert node x (reached from ``parent`` with ``u``) and compute its reachable set F~({x}, U) (with
+        ``hold`` > 1: the points f~^hold(x, u_k), each control held ``hold`` steps); ``reach=False`` for a node
+        inside a held motion, which gets no reachable set and is never selected."""
         if self.n == self.cap:
             self._alloc(2 * self.cap)
         i = self.n
@@ -260,8 +278,20 @@ class ReachTree:
         self.Zt[:, i] = x[self.dims] * self.w
         if u is not None:
             self.ctrl[i] = u
-        R = self.model.step(np.broadcast_to(x, (self.K, self.n_x)), self.grid)   # one batched pass for all u_k
-        self.RZt[:, i], self.valid[i] = (R[:, self.dims] * self.w).T, self.safe.contains(R)
+        if not reach:
+            self.n += 1
+            return i
+        if self.hold == 1:
+            R = self.model.step(np.broadcast_to(x, (self.K, self.n_x)), self.grid)   # one batched pass, all u_k
+            ok = self.safe.contains(R)
+        else:
+            (Xs, traj), ok = self._held(x)
+            if ok.any():
+                self.glo[i], self.ghi[i] = traj[ok].min(axis=0), traj[ok].max(axis=0)
+            t = ok.sum(axis=0)   # u_k held while every step stays safe (at most ``hold`` steps)
+            self.tk[i] = np.maximum(t, 1)
+            R, ok = Xs[self.tk[i] - 1, np.arange(self.K)], t >= 1
+        self.RZt[:, i], self.valid[i] = (R[:, self.dims] * self.w).T, ok
         self.alive[i] = self.valid[i].any()
         if self.steer == "clip":   # the robot: the interval box f~({x}, U) (Prop. 2 with the point x)
             lo, hi = self.model.interval_bounds(np.concatenate([x, self.U.lower]),
@@ -273,6 +303,16 @@ class ReachTree:
             self._bound(i)
         self.n += 1
         return i
+
+    def _held(self, x: np.ndarray):
+        """((states (hold, K, n_x), plane trajectories (hold, K, 2)), safe prefixes (hold, K)): every grid control
+        held ``hold`` steps from x, one batched pass per step; prefix t is safe when steps 1..t all are."""
+        Xs = np.empty((self.hold, self.K, self.n_x))
+        Xk = np.broadcast_to(x, (self.K, self.n_x))
+        for t in range(self.hold):
+            Xs[t] = Xk = self.model.step(Xk, self.grid)
+        ok = np.logical_and.accumulate(self.safe.contains(Xs), axis=0)   # one safety test for all steps
+        return (Xs, Xs[:, :, self.plane]), ok
 
     def _bound(self, i: int) -> None:
         """Node i's bounding box of its valid reachable points (empty, +-inf, when none is left)."""
@@ -402,6 +442,52 @@ class ReachTree:
             return xg, u
         return None
 
+    def _hold_from(self, i: int, u: np.ndarray, steps: int):
+        """The states of u held ``steps`` steps from node i, each recomputed alone (one model step per edge,
+        exactly) and in the safe set, or None."""
+        x, out = self.X[i], []
+        for _ in range(steps):
+            x = self.model.step(x, u)
+            if not self.safe.contains_point(x):
+                return None
+            out.append(x)
+        return np.array(out), u
+
+    def extend_from(self, i: int, qz: np.ndarray, d_node: float, pos_only: bool = False):
+        """``steer_from`` for any ``hold``: (states (t, n_x), u) -- the motion from node i toward qz, u held t
+        steps (``hold``, or fewer where the motion would leave the safe set), the last state a new node with its
+        reachable set -- or None."""
+        if self.hold == 1:
+            new = self.steer_from(i, qz, d_node, pos_only)
+            return None if new is None else (new[0][None], new[1])
+        m = self._dims(pos_only)
+        d = np.where(self.valid[i], np.abs(self.RZt[:m, i] - qz[:m, None]).sum(axis=0), np.inf)
+        k = int(np.argmin(d))
+        if not d[k] < d_node:
+            return None
+        self.valid[i, k] = False
+        self.alive[i] = self.valid[i].any()
+        self._bound(i)
+        return self._hold_from(i, self.grid[k].copy(), int(self.tk[i, k]))
+
+    def goal_steps(self, i: int, goal: np.ndarray, tol: float):
+        """``goal_step`` for any ``hold``: (states (t, n_x), u) reaching the goal position within ``tol`` from
+        node i along one of its unspent held motions (the earliest step t), else None."""
+        if self.hold == 1:
+            hit = self.goal_step(i, goal, tol)
+            return None if hit is None else (hit[0][None], hit[1])
+        if np.maximum(np.maximum(self.glo[i] - goal, goal - self.ghi[i]), 0.0).sum() > tol:
+            return None   # no held trajectory of node i comes near the goal
+        (_, traj), ok = self._held(self.X[i])
+        near = ok & self.valid[i][None] & (np.abs(traj - goal).sum(axis=2) <= tol)
+        if not near.any():
+            return None
+        t, k = np.argwhere(near)[0]   # the earliest step (rows are steps)
+        hit = self._hold_from(i, self.grid[k].copy(), int(t) + 1)
+        if hit is None or np.abs(hit[0][-1, self.plane] - goal).sum() > tol:
+            return None
+        return hit
+
 
 def plan(scenario: Scenario, model: ReluMLP, settings: PlannerSettings | None = None, *, seed: int = 0,
          progress: Callable[[int, float], None] | None = None,
@@ -425,14 +511,11 @@ def plan(scenario: Scenario, model: ReluMLP, settings: PlannerSettings | None = 
     safe = SafeSet(scenario.state_box, obstacles, st.clearance, state_filter, plane=P)
     if np.any(safe.lower > safe.upper):
         raise PlanningError(f"clearance {st.clearance} leaves no room inside the state box {scenario.state_box}")
-    if st.metric == "full":
-        weights = metric_weights(step_reach(model, scenario.state_box, scenario.control_box), P)
-    else:
-        hw = float(st.heading_weight)
-        weights = (1.0, 1.0) + ((hw,) if n_x >= 3 and hw > 0 else ())
+    weights = tree_weights(scenario, model, st)
     goal_safe = SafeSet(scenario.state_box, obstacles, 0.0, state_filter, plane=P)
     tree = ReachTree(model, scenario.control_box, safe, goal_safe,
-                     control_grid(scenario.control_box, st.grid), steer=st.steer, weights=weights, plane=P)
+                     control_grid(scenario.control_box, st.grid), steer=st.steer, weights=weights, plane=P,
+                     hold=st.hold)
 
     from .ompl_planner import ReachabilityGuidedRRT, simple_setup, solve_quietly  # OMPL only when planning
 

@@ -40,6 +40,8 @@ class PlannerSettings:
     steer: str = _opt("grid", "choice:clip|grid", "clip: exact steering of x+ = x + u; grid: nearest grid control",
                       in_map=False)
     grid: int = _opt(5, "count", "controls per dimension of the reachable-point grid over U", in_map=False)
+    hold: int = _opt(1, "count", "model steps each grid control is held for one reachable point (Shkolnik's time "
+                     "step); the steps in between become tree nodes (grid steering only)")
 
     def resolve(self, table: dict | None = None, **overrides) -> PlannerSettings:
         """These settings with a map's (already validated) ``[planner]`` table, then the given overrides laid

@@ -49,7 +49,7 @@ import numpy as np
 
 from ..planning.settings import PlannerSettings
 from ..scenario import SystemSpec
-from ..step_scales import control_authority, step_reach, stopping_distance
+from ..step_scales import control_authority, step_reach, stopping_distance, stopping_steps
 from .base import DynamicsError, Platform, WaypointPolicy
 
 __all__ = ["CustomPlatform", "load_dynamics_module"]
@@ -132,9 +132,10 @@ class CustomPlatform(Platform):
         side = float(np.min(sc.state_box.width[d]))
         eps = float(np.max((sc.eps_x + sc.eps_y)[d])) if sc.eps_x is not None and sc.eps_y is not None else 0.0
         stop = stopping_distance(self._net, sc.state_box, sc.control_box, sc.plane)
+        hold = max(1, stopping_steps(self._net, sc.state_box, sc.control_box, sc.plane))   # a motion ~ one stop
         return PlannerSettings(clearance=max(4 * eps, 0.01 * side, stop), goal_tolerance=0.02 * side, steer="grid",
                                time_limit=60.0, max_nodes=50_000, goal_bias=0.1, extend=10, heading_weight=0.0,
-                               metric="full")
+                               metric="full", hold=hold)
 
     # -- the model -------------------------------------------------------------------------------
     def default_model(self):
