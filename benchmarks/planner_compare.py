@@ -9,8 +9,7 @@ platform's clearance, the car's body filter; the start exempt), and the same goa
   exactly; the others stop at a state whose one-step box holds the goal (l_inf within U's half-width), and that
   last step is added to their path.
 
-Planners, each with its own best settings (chosen by a sweep on di_inertia and the unicycle, 3 seeds; see the
-README's planner section):
+Planners, each with its own best settings (chosen by a short sweep on di_inertia and the unicycle, ``BEST``):
 * RG-RRT: the platform's defaults, no ``[planner]`` table on the inertia maps;
 * oc.RRT: goal bias as the RG-RRT's, control duration 1-``k`` steps;
 * oc.KPIECE1, oc.EST: a projection onto the plane (``RealVectorOrthogonalProjectionEvaluator``), duration 1-``k``
@@ -46,8 +45,10 @@ from rrtguard.systems import load_scenario, make_platform  # noqa: E402
 MAPS = ["maps/robot_maze.toml", "maps/car_maze.toml", "maps/di_inertia.toml", "maps/unicycle.toml"]
 PLANNERS = ["RG-RRT", "oc.RRT", "oc.KPIECE1", "oc.EST", "SST (ours)"]
 #: the baselines' settings: the longest control duration k (steps); SST's radii in one-step reaches
-BEST = {"oc.RRT": {"k": 1}, "oc.KPIECE1": {"k": 10}, "oc.EST": {"k": 10},
-        "SST (ours)": {"k": 5, "delta_bn": 4.0, "delta_s": 1.0}}
+#: (a sweep on di_inertia and the unicycle, 2 seeds, 15 s: oc.RRT k = 1, 5, 10 -> 10 on both; KPIECE1 and EST
+#: k = 1, 10 -> neither solved; SST k = 5 / delta_bn 4 / delta_s 1 -> 10 / 2 / 0.5)
+BEST = {"oc.RRT": {"k": 10}, "oc.KPIECE1": {"k": 10}, "oc.EST": {"k": 10},
+        "SST (ours)": {"k": 10, "delta_bn": 2.0, "delta_s": 0.5}}
 
 
 @dataclass
