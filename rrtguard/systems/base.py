@@ -253,13 +253,17 @@ class Platform:
         at least ``WaypointPolicy.target_distance`` ahead of the last box's centre (l2, in the plane; 0 or no
         box yet: the current waypoint), then the ones after it (the reference has one waypoint per model step),
         the last repeated past the end."""
+        idx = self.target_indices(waypoints, prior, horizon)
+        return np.stack([waypoints[i] for i in np.minimum(idx, len(waypoints) - 1)])
+
+    def target_indices(self, waypoints: list, prior: Box | None, horizon: int = 1) -> np.ndarray:
+        """The waypoint indices ``targets`` aims at, one per horizon step (past the end: len(waypoints) and on)."""
         j = 0
         if self.policy.target_distance > 0 and prior is not None:
             c = self.plane_point(prior.center)
             j = next((i for i, w in enumerate(waypoints)
                       if np.hypot(*(self.plane_point(w) - c)) >= self.policy.target_distance), len(waypoints) - 1)
-        idx = np.minimum(np.arange(j, j + horizon), len(waypoints) - 1)
-        return np.stack([waypoints[i] for i in idx])
+        return np.arange(j, j + horizon)
 
     def goal_reached(self, box: Box) -> bool:
         """The goal lies within ``goal_tolerance`` (l1) of the certified box's plane projection."""

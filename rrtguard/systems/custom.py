@@ -51,6 +51,7 @@ from ..planning.settings import PlannerSettings
 from ..scenario import SystemSpec
 from ..step_scales import control_authority, step_reach, stopping_distance
 from .base import DynamicsError, Platform, WaypointPolicy
+from .rest import rest_state
 
 __all__ = ["CustomPlatform", "load_dynamics_module"]
 
@@ -119,6 +120,7 @@ class CustomPlatform(Platform):
             raise ValueError(f"{self.scenario.path or '<map>'}: [planner] goal_tolerance: {tol:g} is below the sum of "
                              f"eps_x over the plane ({floor:g}), the least l1 half-width of a certified box, so no run "
                              f"could reach the goal")
+        self._goal_cache: dict = {}
         self.policy = WaypointPolicy(lookahead=10, pop_tolerance=pop,
                                      goal_tolerance=float(self.planner_settings.goal_tolerance))
 
@@ -160,6 +162,28 @@ class CustomPlatform(Platform):
         """The largest change of each plane dimension in one model step, sampled over X x U (``step_reach``)."""
         sc = self.scenario
         return step_reach(self.model, sc.state_box, sc.control_box)[list(self.plane_dims)]
+
+    def goal_waypoint(self, last: np.ndarray) -> np.ndarray:
+        """The goal position with the other states at rest (``rest.rest_state`` next to ``last``): a system with
+        inertia must stop there, not pass through it at the last waypoint's speed."""
+        key = tuple(np.asarray(last, float).tolist())
+        if self._goal_cache.get("key") != key:
+            sc = self.scenario
+            w = np.array(last, dtype=np.float64)
+            w[list(self.plane_dims)] = sc.goal
+            reach = step_reach(self.model, sc.state_box, sc.control_box)
+            self._goal_cache = {"key": key, "w": rest_state(self.model, sc.state_box, sc.control_box, w,
+                                                            self.plane_dims, reach, self.eps_x)}
+        return self._goal_cache["w"].copy()
+
+    def targets(self, waypoints: list, prior, horizon: int = 1) -> np.ndarray:
+        """``Platform.targets``, with the horizon's steps past the path's end aimed at the goal at rest
+        (``goal_waypoint``) rather than at the last waypoint repeated, which is still moving."""
+        T = super().targets(waypoints, prior, horizon)
+        past = self.target_indices(waypoints, prior, horizon) >= len(waypoints)
+        if past.any():
+            T[past] = self.goal_waypoint(waypoints[-1])
+        return T
 
     def goal_reached(self, box) -> bool:
         """Reached means the true state is at the goal: every point of the certified box's plane projection (so
