@@ -61,6 +61,8 @@ def track_fields(platform, tr) -> dict:
         # where the run ended and what it aimed at: enough to find a stuck run's spot again
         "x_final": last.x_next if last else np.asarray(platform.scenario.start, float).tolist(),
         "x_ref_final": last.x_ref if last else None,
+        # the true final state's error to the goal per state dimension (None: a dimension the goal leaves free)
+        "goal_error": platform.goal_error(last.x_next if last else platform.scenario.start),
     }
 
 

@@ -24,11 +24,22 @@ from .limits import horizon_problem
 from .planning.settings import MAP_KEYS as PLANNER_KEYS
 from .planning.settings import check_value
 
-__all__ = ["Scenario", "ScenarioError", "SystemSpec", "load_scenario", "scenario_from_dict"]
+__all__ = ["GoalState", "Scenario", "ScenarioError", "SystemSpec", "load_scenario", "scenario_from_dict"]
 
 
 class ScenarioError(ValueError):
     """A bad map file; the message names the file, the table and the field."""
+
+
+@dataclass(frozen=True)
+class GoalState:
+    """``[task] goal_state``: a target, with a tolerance, for state dimensions outside the plane ("stopped at the
+    goal": a speed 0 +- 0.1).  The goal test then wants the whole certified box within value +- tolerance in
+    every listed dimension, as well as within the goal tolerance in the plane."""
+
+    dims: tuple[int, ...]
+    value: np.ndarray
+    tolerance: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -50,6 +61,7 @@ class Scenario:
     #: per obstacle, its full-state box when the map gave one (n_x numbers), else None (a plane box)
     full_obstacles: tuple = ()
     model: dict | None = None                            # a validated [model] table (file: Path, dynamics: str)
+    goal_state: GoalState | None = None                  # optional [task] goal_state (custom systems)
 
     @property
     def name(self) -> str:
@@ -98,7 +110,7 @@ _TABLES = {  # top-level name -> (kind, allowed keys); kind "table", "array" (of
     "description": ("value", None),
     "bounds": ("table", {"state_lower", "state_upper", "control_lower", "control_upper"}),
     "uncertainty": ("table", {"eps_x", "eps_y", "eps_u"}),
-    "task": ("table", {"start", "goal"}),
+    "task": ("table", {"start", "goal", "goal_state"}),
     "obstacles": ("array", {"lower", "upper"}),
     "beacons": ("array", {"position"}),
     "planner": ("table", set(PLANNER_KEYS)),
@@ -265,6 +277,7 @@ def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None, *, 
     eps = _uncertainty(ctx, doc, spec, n_x, n_u)
     obstacles, full_obstacles = _obstacles(ctx, doc, spec, xs, plane_dims)
     start, goal = _task(ctx, doc, xs, plane_dims, obstacles, full_obstacles)
+    goal_state = _goal_state(ctx, doc["task"], system, spec, xs, plane_dims)
 
     # -- [[beacons]]
     beacons = None
@@ -278,7 +291,7 @@ def scenario_from_dict(doc: dict, systems: dict[str, SystemSpec], path=None, *, 
     return Scenario(path=Path(path) if path is not None else None, system=system, state_box=xs, control_box=us,
                     eps_x=eps["eps_x"], eps_y=eps["eps_y"], eps_u=eps["eps_u"], start=start, goal=goal,
                     obstacles=obstacles, beacons=beacons, planner=planner, plane=plane_dims,
-                    full_obstacles=tuple(full_obstacles), model=model, guard=guard)
+                    full_obstacles=tuple(full_obstacles), model=model, guard=guard, goal_state=goal_state)
 
 
 def _system(ctx: _Ctx, doc: dict, systems: dict[str, SystemSpec]) -> tuple[str, SystemSpec]:
@@ -346,6 +359,49 @@ def _task(ctx: _Ctx, doc: dict, xs: Box, plane_dims, obstacles, full_obstacles):
             if f is not None and key == "start" and f.contains(p):
                 raise ctx.err(f"[task] {key}", f"{p.tolist()} lies inside obstacle #{i + 1} {f}")
     return start, goal
+
+
+_GOAL_STATE_KEYS = ("dims", "value", "tolerance")
+
+
+def _goal_state(ctx: _Ctx, t: dict, system: str, spec: SystemSpec, xs: Box, plane_dims) -> GoalState | None:
+    """[task] goal_state = {dims = [...], value = [...], tolerance = [...]}: state indices outside the plane, each
+    with a target inside X's range and a tolerance >= 0 (a half-width, in that dimension's units)."""
+    if "goal_state" not in t:
+        return None
+    where, g = "[task] goal_state", t["goal_state"]
+    if not spec.model:
+        raise ctx.err(where, f"the {system} system takes no goal_state (only systems whose map has a [model] "
+                      f"table; its goal test is its own)")
+    if not isinstance(g, dict):
+        raise ctx.err(where, f"expected a table {{dims = [...], value = [...], tolerance = [...]}}, got {_fmt(g)}")
+    for k in g:
+        if k not in _GOAL_STATE_KEYS:
+            raise ctx.err(f"{where} {k}", f"unknown key (allowed: {', '.join(_GOAL_STATE_KEYS)})")
+    for k in _GOAL_STATE_KEYS:
+        if k not in g:
+            raise ctx.err(f"{where} {k}", "missing key")
+    dims, n_x = g["dims"], xs.dim
+    if not isinstance(dims, list) or not dims or not all(isinstance(d, int) and not isinstance(d, bool)
+                                                         for d in dims):
+        raise ctx.err(f"{where} dims", f"expected a non-empty list of state indices, got {_fmt(dims)}")
+    for d in dims:
+        if not 0 <= d < n_x:
+            raise ctx.err(f"{where} dims", f"index {d} is out of range (the state has {n_x} dimensions, 0..{n_x - 1})")
+        if d in plane_dims:
+            raise ctx.err(f"{where} dims", f"index {d} is a plane dimension (the plane's goal is [task] goal, "
+                          f"its tolerance [planner] goal_tolerance)")
+    if len(set(dims)) != len(dims):
+        raise ctx.err(f"{where} dims", f"repeated index in {_fmt(dims)}")
+    value = _vector(ctx, f"{where} value", g["value"], len(dims))
+    tol = _vector(ctx, f"{where} tolerance", g["tolerance"], len(dims))
+    for d, v, e in zip(dims, value, tol):
+        if not xs.lower[d] <= v <= xs.upper[d]:
+            raise ctx.err(f"{where} value", f"{v:g} for state {d} lies outside the state box's range "
+                          f"[{xs.lower[d]:g}, {xs.upper[d]:g}]")
+        if e < 0:
+            raise ctx.err(f"{where} tolerance", f"{e:g} for state {d} is negative")
+    return GoalState(dims=tuple(dims), value=value, tolerance=tol)
 
 
 def _options(ctx: _Ctx, doc: dict) -> tuple[dict, dict]:

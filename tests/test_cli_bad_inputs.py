@@ -50,6 +50,21 @@ def _custom(folder: Path, model_lines: str, extra: str = "", name: str = "custom
     return p
 
 
+#: bad [task] goal_state tables of a custom map (tests/data/double_integrator.toml: v in [-1, 1], eps_x 0.005)
+GOAL_STATES = {
+    "length": "{dims = [2, 3], value = [0.0], tolerance = [0.1, 0.1]}",
+    "nan": "{dims = [2, 3], value = [nan, 0.0], tolerance = [0.1, 0.1]}",
+    "negative": "{dims = [2, 3], value = [0.0, 0.0], tolerance = [0.1, -0.1]}",
+    "outside": "{dims = [2, 3], value = [0.0, 1.5], tolerance = [0.1, 0.1]}",
+    "plane": "{dims = [1], value = [0.0], tolerance = [0.1]}",
+    "range": "{dims = [4], value = [0.0], tolerance = [0.1]}",
+    "missing": "{dims = [2], value = [0.0]}",
+    "unknown": "{dims = [2], value = [0.0], tolerance = [0.1], speed = 1}",
+    "notable": "[0.0, 0.0]",
+    "tight": "{dims = [2, 3], value = [0.0, 0.0], tolerance = [0.1, 0.001]}",
+}
+
+
 @pytest.fixture
 def files(tmp_path):
     """Every file a row may name, made once per test in tmp_path/in (the rows' {in}); {out} is tmp_path/out."""
@@ -75,6 +90,11 @@ def files(tmp_path):
     _custom(d, 'file = "double_integrator.npz"\ndynamics = "os:system"', name="os_system.toml")
     (d / "exit_at_import.py").write_text("import sys\nsys.exit(0)\n")
     _custom(d, 'file = "double_integrator.npz"\ndynamics = "exit_at_import:step"', name="exit_import.toml")
+    for name, gs in GOAL_STATES.items():   # [task] goal_state of a custom map, one bad field each
+        m = _custom(d, 'file = "double_integrator.npz"', name=f"gs_{name}.toml")
+        m.write_text(m.read_text().replace("[task]\n", f"[task]\ngoal_state = {gs}\n", 1))
+    (d / "gs_robot.toml").write_text(OPEN.replace("[task]\n", "[task]\ngoal_state = {dims = [1], value = [0.0], "
+                                                               "tolerance = [0.1]}\n"))
     import numpy as np
 
     from rrtguard.model import ReluMLP
@@ -130,6 +150,29 @@ ROWS = [
      ["exit_import.toml", "[model] dynamics", "exit_at_import", "SystemExit"]),
     ("dynamics-os-system-trusted", P + ["{in}/os_system.toml", "--out", "{out}", "--trust-code"],
      ["os_system.toml", "[model] dynamics", "start state"]),
+    ("goal-state-length", P + ["{in}/gs_length.toml", "--out", "{out}"],
+     ["gs_length.toml", "[task] goal_state value", "2 numbers"]),
+    ("goal-state-nan", P + ["{in}/gs_nan.toml", "--out", "{out}"],
+     ["gs_nan.toml", "[task] goal_state value", "finite"]),
+    ("goal-state-negative-tolerance", P + ["{in}/gs_negative.toml", "--out", "{out}"],
+     ["gs_negative.toml", "[task] goal_state tolerance", "negative"]),
+    ("goal-state-outside-x", P + ["{in}/gs_outside.toml", "--out", "{out}"],
+     ["gs_outside.toml", "[task] goal_state value", "outside", "state 3"]),
+    ("goal-state-plane-dim", P + ["{in}/gs_plane.toml", "--out", "{out}"],
+     ["gs_plane.toml", "[task] goal_state dims", "plane"]),
+    ("goal-state-dim-range", P + ["{in}/gs_range.toml", "--out", "{out}"],
+     ["gs_range.toml", "[task] goal_state dims", "out of range"]),
+    ("goal-state-missing-key", P + ["{in}/gs_missing.toml", "--out", "{out}"],
+     ["gs_missing.toml", "[task] goal_state tolerance", "missing"]),
+    ("goal-state-unknown-key", P + ["{in}/gs_unknown.toml", "--out", "{out}"],
+     ["gs_unknown.toml", "[task] goal_state speed", "unknown"]),
+    ("goal-state-not-table", P + ["{in}/gs_notable.toml", "--out", "{out}"],
+     ["gs_notable.toml", "[task] goal_state", "table"]),
+    ("goal-state-below-eps-x", P + ["{in}/gs_tight.toml", "--out", "{out}"],
+     ["gs_tight.toml", "[task] goal_state tolerance", "eps_x"]),
+    ("goal-state-robot", P + ["{in}/gs_robot.toml", "--out", "{out}"], ["gs_robot.toml", "[task] goal_state", "robot"]),
+    ("campaign-goal-state-nan", C + ["{in}/gs_nan.toml", "--out", "{out}", "--seeds", "1"],
+     ["gs_nan.toml", "[task] goal_state value"]),
     ("model-missing", P + [G, "--out", "{out}", "--model", "{in}/nope.npz"], ["nope.npz"]),
     ("model-wrong-size", P + [G, "--out", "{out}", "--model", "{in}/wrong_size.npz"], ["wrong_size.npz", "input"]),
     ("model-is-map", P + [G, "--out", "{out}", "--model", "{in}/good.toml"], ["good.toml"]),

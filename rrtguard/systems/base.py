@@ -269,6 +269,15 @@ class Platform:
         """The goal lies within ``goal_tolerance`` (l1) of the certified box's plane projection."""
         return box.project(list(self.plane_dims)).distance_l1(self.scenario.goal) <= self.policy.goal_tolerance
 
+    def goal_error(self, x) -> list:
+        """The state x's error to the goal, per state dimension: x_d - goal_d in the plane, None where the goal
+        leaves a dimension free (summary.json's ``goal_error``)."""
+        x = np.asarray(x, dtype=np.float64)
+        err: list = [None] * x.size
+        for d, g in zip(self.plane_dims, self.scenario.goal):
+            err[d] = float(x[d] - g)
+        return err
+
     def goal_waypoint(self, last: np.ndarray) -> np.ndarray:
         """A waypoint at the goal position (the rest of the state as in ``last``), once all waypoints are popped."""
         w = np.array(last, dtype=np.float64)

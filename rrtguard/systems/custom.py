@@ -120,6 +120,14 @@ class CustomPlatform(Platform):
             raise ValueError(f"{self.scenario.path or '<map>'}: [planner] goal_tolerance: {tol:g} is below the sum of "
                              f"eps_x over the plane ({floor:g}), the least l1 half-width of a certified box, so no run "
                              f"could reach the goal")
+        gs = scenario.goal_state
+        if gs is not None:   # a listed dimension's box is at least eps_x wide on each side, like the plane's
+            tight = [(d, e) for d, e in zip(gs.dims, gs.tolerance) if e < self.eps_x[d]]
+            if tight:
+                d, e = tight[0]
+                raise ValueError(f"{self.scenario.path or '<map>'}: [task] goal_state tolerance: {e:g} for state {d} "
+                                 f"is below its eps_x ({self.eps_x[d]:g}), the least half-width of a certified box, "
+                                 f"so no run could reach the goal")
         self._goal_cache: dict = {}
         self.policy = WaypointPolicy(lookahead=10, pop_tolerance=pop,
                                      goal_tolerance=float(self.planner_settings.goal_tolerance))
@@ -164,16 +172,20 @@ class CustomPlatform(Platform):
         return step_reach(self.model, sc.state_box, sc.control_box)[list(self.plane_dims)]
 
     def goal_waypoint(self, last: np.ndarray) -> np.ndarray:
-        """The goal position with the other states at rest (``rest.rest_state`` next to ``last``): a system with
-        inertia must stop there, not pass through it at the last waypoint's speed."""
+        """The goal position, the ``[task] goal_state`` values in its dimensions, and every other state at rest
+        (``rest.rest_state`` next to ``last``): a system with inertia must stop there, not pass through it at the
+        last waypoint's speed."""
         key = tuple(np.asarray(last, float).tolist())
         if self._goal_cache.get("key") != key:
             sc = self.scenario
             w = np.array(last, dtype=np.float64)
             w[list(self.plane_dims)] = sc.goal
+            fixed = () if sc.goal_state is None else sc.goal_state.dims
+            if fixed:
+                w[list(fixed)] = sc.goal_state.value
             reach = step_reach(self.model, sc.state_box, sc.control_box)
             self._goal_cache = {"key": key, "w": rest_state(self.model, sc.state_box, sc.control_box, w,
-                                                            self.plane_dims, reach, self.eps_x)}
+                                                            self.plane_dims, reach, self.eps_x, fixed=fixed)}
         return self._goal_cache["w"].copy()
 
     def targets(self, waypoints: list, prior, horizon: int = 1) -> np.ndarray:
@@ -188,8 +200,24 @@ class CustomPlatform(Platform):
     def goal_reached(self, box) -> bool:
         """Reached means the true state is at the goal: every point of the certified box's plane projection (so
         the true state, which the box contains) lies within ``goal_tolerance`` (l1, in the plane's own units,
-        the map's ``[planner] goal_tolerance`` or the default) of the goal.  The other states are free."""
-        return box.project(list(self.plane_dims)).max_distance_l1(self.scenario.goal) <= self.policy.goal_tolerance
+        the map's ``[planner] goal_tolerance`` or the default) of the goal, and, with a ``[task] goal_state``,
+        the box lies within value +- tolerance in each of its dimensions.  The other states are free."""
+        if box.project(list(self.plane_dims)).max_distance_l1(self.scenario.goal) > self.policy.goal_tolerance:
+            return False
+        gs = self.scenario.goal_state
+        if gs is None:
+            return True
+        d = list(gs.dims)
+        return bool(np.all(box.lower[d] >= gs.value - gs.tolerance) and np.all(box.upper[d] <= gs.value + gs.tolerance))
+
+    def goal_error(self, x) -> list:
+        """``Platform.goal_error`` with the ``[task] goal_state`` dimensions' errors x_d - value as well."""
+        err = super().goal_error(x)
+        gs = self.scenario.goal_state
+        if gs is not None:
+            for d, v in zip(gs.dims, gs.value):
+                err[d] = float(np.asarray(x, float)[d] - v)
+        return err
 
     def pop_waypoints(self, waypoints: list, box) -> None:
         """The paper's rule (``Platform.pop_waypoints``), then drop the waypoints before the one nearest to the
