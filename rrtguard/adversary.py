@@ -29,8 +29,8 @@ __all__ = ["Adversary", "hazard_clearance"]
 
 def hazard_clearance(platform, x, border: bool = True) -> float:
     """Distance from the real robot at state x to the nearest hazard, X's border included by default
-    (``Platform.clearance``)."""
-    return platform.clearance(x, border=border)
+    (``Truth.clearance``)."""
+    return platform.truth.clearance(x, border=border)
 
 
 def _signs(n: int) -> np.ndarray:

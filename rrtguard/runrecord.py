@@ -54,7 +54,7 @@ def track_fields(platform, tr) -> dict:
         "status": str(tr.status), "reached": bool(tr.reached_goal), "message": tr.message, "steps": int(tr.steps),
         "collisions": int(tr.collisions), "box_escapes": int(tr.box_escapes),
         "infeasible_steps": int(tr.infeasible_steps), "fallback_steps": int(tr.fallback_steps),
-        "min_clearance": finite_or_none(tr.min_clearance), "clearance_of": platform.clearance_of,
+        "min_clearance": finite_or_none(tr.min_clearance), "clearance_of": platform.truth.clearance_of,
         "tracking_error": tr.tracking_error_stats(),
         "guard_ms": value_stats(tr.guard_ms),
         "guard_binaries": value_stats([r.n_binaries for r in tr.records], ("median", "max")),

@@ -154,8 +154,8 @@ def _move(platform: Platform, x, sol, rng, draw, adversary):
     u_cmd = np.asarray(sol.u, float)
     w_u = adversary.actuator(x, u_cmd, sol) if adversary is not None else draw(rng, platform.eps_u)
     u_applied = U.clip_point(u_cmd + w_u)
-    x_next = platform.step(x, u_applied)
-    if platform.additive_model_error:
+    x_next = platform.truth.step(x, u_applied)
+    if platform.truth.additive_model_error:
         w_x = adversary.model_error(x, u_applied, sol) if adversary is not None else draw(rng, platform.eps_x)
         x_next = x_next + w_x
     return u_cmd, u_applied, x_next
@@ -197,7 +197,8 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
         raise ValueError("the reference path is empty")
     x = np.asarray(sc.start, float).copy()
     prior: Box | None = None
-    res = TrackResult(min_clearance=platform.clearance(x))
+    truth = platform.truth   # the simulator's side: true step, collisions, clearance (never the guard's input)
+    res = TrackResult(min_clearance=truth.clearance(x))
     horizon = int(getattr(guard, "horizon", 1))
     tail = None   # the remaining controls of the last applied plan (the shifted-tail fallback)
     for k in range(max_steps):
@@ -225,8 +226,8 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
         res.records.append(_record(k, x, meas, x_ref, u_cmd, u_applied, box, x_next, sol, res.guard_ms[-1]))
         res.steps = k + 1
         res.box_escapes += int(not box.contains(x_next))
-        res.collisions += int(platform.collides(x_next) or not sc.state_box.contains(x_next))
-        res.min_clearance = min(res.min_clearance, platform.clearance(x_next))
+        res.collisions += int(truth.collides(x_next) or not sc.state_box.contains(x_next))
+        res.min_clearance = min(res.min_clearance, truth.clearance(x_next))
         prior = box
         platform.pop_waypoints(waypoints, box)
         x = x_next

@@ -11,9 +11,10 @@ from .base import DISTURBANCE_MODES, MODES, DynamicsError, Platform, WaypointPol
 from .car import CarKinematics, CarPlatform
 from .custom import CustomPlatform
 from .robot import RobotPlatform
+from .truth import CarTruth, FunctionTruth, NetTruth, RobotTruth, Truth
 
 __all__ = ["SYSTEMS", "Platform", "WaypointPolicy", "RobotPlatform", "CarPlatform", "CarKinematics",
-           "CustomPlatform", "DynamicsError",
+           "CustomPlatform", "DynamicsError", "Truth", "RobotTruth", "NetTruth", "FunctionTruth", "CarTruth",
            "load_scenario", "make_platform", "specs", "draw_disturbance", "DISTURBANCE_MODES", "MODES"]
 
 #: system name -> its platform class (the registry)

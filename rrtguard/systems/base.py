@@ -1,18 +1,23 @@
-"""The platform interface: everything one system knows, bound to one scenario, behind one small class.
+"""The platform interface: the controller's view of one system on one scenario, behind one small class.
 
 The closed loop, the planner, the plots, the adversary and the campaign hold no branch on a system's name:
-they ask the ``Platform``.  A platform owns
+they ask the ``Platform``.  A platform owns what the controller may know:
 
-* the true system (``step``, and whether the model error enters it as additive noise) and the disturbance
-  draws (``draw_disturbance``), all unseen by the controller, which knows only the net and the bounds;
-* the model and its eps_x (the system's default model when the user gives none), and the sensor;
+* the model and its eps_x (the system's default model when the user gives none), eps_u, and the sensor;
 * the guard's obstacles (boxes of the full state space the certified box must miss) and the objective's
-  weights; the body, collisions and clearance of the real robot;
+  weights;
 * the planner's default settings and validity filter;
-* the waypoint-popping and goal policy; the plane's dimensions and labels for plots.
+* the waypoint-popping and goal policy; the plane's dimensions and labels for plots;
 
-A new system is one module with a ``Platform`` subclass and one line in the registry
-(``rrtguard/systems/__init__.py``).
+and, apart from all of it, ``truth`` (``systems/truth.py``): the true step, whether the model error enters it
+as additive noise, the real robot's collisions, clearance and outline, which the loop, the adversary and the
+campaign use and the guard never sees.
+
+A platform is built in one fixed order by ``Platform.parts`` (the factory the constructor calls): model and
+eps_x, then the truth, the planner settings, the sensor, the guard obstacles, the weights, the policy; each
+part is a classmethod of the system's subclass that takes the scenario and the parts before it as arguments,
+so no part reads a half-built platform.  A new system is one module with a ``Platform`` subclass and one line
+in the registry (``rrtguard/systems/__init__.py``).
 """
 from __future__ import annotations
 
@@ -27,30 +32,9 @@ from ..limits import check_horizon
 from ..model import ReluMLP
 from ..planning.settings import PlannerSettings
 from ..scenario import Scenario, SystemSpec
+from .truth import DISTURBANCE_MODES, MODES, DynamicsError, Truth, draw_disturbance
 
-__all__ = ["Platform", "WaypointPolicy", "DynamicsError", "draw_disturbance", "DISTURBANCE_MODES", "MODES"]
-
-#: the random draws of ``draw_disturbance``; ``MODES``: every mode a run may use (declared here once; the
-#: adversarial one is ``rrtguard.adversary``)
-DISTURBANCE_MODES = ("uniform", "corners")
-MODES = (*DISTURBANCE_MODES, "adversarial")
-
-
-class DynamicsError(RuntimeError):
-    """The true system failed during a run (a user's dynamics function raised or returned a bad state); the
-    closed loop ends the run with status ``error`` and this message, never a traceback or ``stuck``."""
-
-
-def draw_disturbance(rng: np.random.Generator, eps: np.ndarray, mode: str) -> np.ndarray:
-    """A disturbance w with |w| <= eps element-wise: ``uniform`` draws from the box, ``corners`` picks a
-    random vertex (each component at +-eps, the worst case for box propagation)."""
-    eps = np.asarray(eps, dtype=np.float64)
-    if mode == "uniform":
-        return rng.uniform(-eps, eps)
-    if mode == "corners":
-        return np.where(rng.random(eps.shape) < 0.5, -eps, eps)
-    raise ValueError(f"unknown disturbance mode {mode!r} (choose from {', '.join(DISTURBANCE_MODES)})")
-
+__all__ = ["Platform", "Parts", "WaypointPolicy", "DynamicsError", "draw_disturbance", "DISTURBANCE_MODES", "MODES"]
 
 @dataclass(frozen=True)
 class WaypointPolicy:
@@ -70,23 +54,30 @@ class WaypointPolicy:
     goal_tolerance: float = 0.0
 
 
+@dataclass(frozen=True)
+class Parts:
+    """What ``Platform.parts`` builds, in this order (each from the scenario and the parts above it)."""
+
+    model: ReluMLP
+    eps_x: np.ndarray
+    truth: Truth
+    planner_settings: PlannerSettings
+    sensor: object
+    guard_obstacles: list
+    weights: np.ndarray
+    policy: WaypointPolicy
+
+
 class Platform:
     """One system on one scenario (see the module docstring).  Subclasses set the class attributes and
-    implement ``step`` and ``default_model``; every other hook has the point robot's behaviour."""
+    implement ``default_model`` and ``make_truth``; every other part has the point robot's behaviour."""
 
     name: ClassVar[str]
     spec: ClassVar[SystemSpec]
     plane_labels: ClassVar[tuple[str, str]] = ("x", "y")
     #: plots draw the plane with an equal aspect (False when its two axes have different units)
     equal_aspect: bool = True
-    #: the model error enters the true system as additive process noise w_x (else the true system differs
-    #: from the net by itself, within eps_x)
-    additive_model_error: ClassVar[bool] = True
     planner_defaults: ClassVar[PlannerSettings] = PlannerSettings()
-    policy: WaypointPolicy = WaypointPolicy()
-    #: what ``clearance`` measures: "point" (the state's plane position) or "body"
-    clearance_of: ClassVar[str] = "point"
-    body = None
 
     def __init__(self, scenario: Scenario, model: ReluMLP | None = None, eps_x=None, *,
                  planner: dict | None = None, encoding: str = "fast", horizon: int | None = None):
@@ -94,36 +85,53 @@ class Platform:
         #: the guard's horizon N: the argument, else the map's [guard] horizon, else 1 (eq. (mip) exactly)
         self.horizon = check_horizon(horizon if horizon is not None else scenario.guard.get("horizon", 1))
         self.plane_dims = tuple(scenario.plane)
-        self.planner_settings = self.default_settings().resolve(scenario.planner, **(planner or {}))
-        if self.planner_settings.body and type(self).planner_filter is Platform.planner_filter:
-            # a point system has no body to keep clear: never ignore the key silently
-            raise ValueError(f"{scenario.path or '<map>'}: [planner] body: the {self.name} system has no body "
-                             f"(it is a point in the plane; only the car's planner keeps a body clear), so body = "
-                             f"true would mean nothing: remove the key")
-        self.model, self.eps_x = self._model_and_eps(model, eps_x)
         self.encoding = encoding
-        self.sensor = self.make_sensor()
-        self.guard_obstacles: list[Box] = self.make_guard_obstacles()
-        self.weights = self.objective_weights()
+        p = type(self).parts(scenario, model, eps_x, planner)
+        self.model, self.eps_x, self.truth = p.model, p.eps_x, p.truth
+        self.planner_settings, self.sensor = p.planner_settings, p.sensor
+        self.weights, self.policy = p.weights, p.policy
+        self.guard_obstacles: list[Box] = p.guard_obstacles
         self._invariant = None
 
-    def default_settings(self) -> PlannerSettings:
+    @classmethod
+    def parts(cls, scenario: Scenario, model: ReluMLP | None = None, eps_x=None, planner: dict | None = None) -> Parts:
+        """The factory: every part of the platform, computed in order from the scenario and the parts before it."""
+        model, eps = cls.model_and_eps(scenario, model, eps_x)
+        truth = cls.make_truth(scenario, model)
+        settings = cls.default_settings(scenario, model, truth).resolve(scenario.planner, **(planner or {}))
+        if settings.body and truth.body is None:
+            # a point system has no body to keep clear: never ignore the key silently
+            raise ValueError(f"{scenario.path or '<map>'}: [planner] body: the {cls.name} system has no body "
+                             f"(it is a point in the plane; only the car's planner keeps a body clear), so body = "
+                             f"true would mean nothing: remove the key")
+        return Parts(model=model, eps_x=eps, truth=truth, planner_settings=settings,
+                     sensor=cls.make_sensor(scenario),
+                     guard_obstacles=cls.make_guard_obstacles(scenario, truth, settings),
+                     weights=cls.objective_weights(scenario, model),
+                     policy=cls.make_policy(scenario, model, eps, settings))
+
+    @classmethod
+    def default_settings(cls, scenario: Scenario, model: ReluMLP, truth: Truth) -> PlannerSettings:
         """The planner's defaults for this system on this scenario (a map's [planner] table overrides them)."""
-        return self.planner_defaults
+        return cls.planner_defaults
 
     # -- the model -------------------------------------------------------------------------------
-    def default_model(self) -> tuple[ReluMLP, np.ndarray | None]:
+    @classmethod
+    def default_model(cls, scenario: Scenario) -> tuple[ReluMLP, np.ndarray | None]:
         """The system's own net and, when its file stores one, its eps_x."""
         raise NotImplementedError
 
-    def _model_and_eps(self, model, eps_x):
+    @classmethod
+    def model_and_eps(cls, scenario: Scenario, model, eps_x) -> tuple[ReluMLP, np.ndarray]:
+        """The model (the given one, else ``default_model``) and its eps_x: the given one, else the model file's,
+        else the map's."""
         stored = None
         if model is None:
-            model, stored = self.default_model()
-        model.check_io(self.scenario.state_box.dim, self.scenario.control_box.dim, where=model.name)
-        eps = next((e for e in (eps_x, stored, self.scenario.eps_x) if e is not None), None)
+            model, stored = cls.default_model(scenario)
+        model.check_io(scenario.state_box.dim, scenario.control_box.dim, where=model.name)
+        eps = next((e for e in (eps_x, stored, scenario.eps_x) if e is not None), None)
         if eps is None:
-            raise ValueError(f"{model.name}: the {self.name} needs eps_x: store it in the model file (array eps_x) "
+            raise ValueError(f"{model.name}: the {cls.name} needs eps_x: store it in the model file (array eps_x) "
                              f"or in the map's [uncertainty] eps_x")
         return model, np.asarray(eps, dtype=np.float64)
 
@@ -131,25 +139,63 @@ class Platform:
     def eps_u(self) -> np.ndarray:
         return self.scenario.eps_u
 
-    # -- the true system ---------------------------------------------------------------------------
-    def step(self, x, u) -> np.ndarray:
-        """The true dynamics (never seen by the controller)."""
+    # -- the true system (``truth``; these names delegate to it) ------------------------------------------
+    @classmethod
+    def make_truth(cls, scenario: Scenario, model: ReluMLP) -> Truth:
+        """The simulator's truth (``systems.truth``)."""
         raise NotImplementedError
 
+    def step(self, x, u) -> np.ndarray:
+        """The true dynamics (``truth.step``; never seen by the controller)."""
+        return self.truth.step(x, u)
+
+    @property
+    def additive_model_error(self) -> bool:
+        return self.truth.additive_model_error
+
+    @property
+    def clearance_of(self) -> str:
+        return self.truth.clearance_of
+
+    @property
+    def body(self):
+        return self.truth.body
+
+    def clearance(self, x, border: bool = False) -> float:
+        """``truth.clearance``: the real robot's distance to the nearest hazard."""
+        return self.truth.clearance(x, border)
+
+    def collides(self, x) -> bool:
+        """``truth.collides``: the real robot at x touches an obstacle."""
+        return self.truth.collides(x)
+
+    def outline(self, x) -> np.ndarray | None:
+        """``truth.outline``: the robot's outline in the plane at x, or None for a point."""
+        return self.truth.outline(x)
+
     # -- sensing and guarding --------------------------------------------------------------------
-    def make_sensor(self):
+    @classmethod
+    def make_sensor(cls, scenario: Scenario):
         """An object with ``measure(x_true, rng, draw, prior) -> Measurement`` and
         ``biased_noise(x_true, direction, eps)`` (rrtguard.localization)."""
         from ..localization import BoxSensor
 
-        return BoxSensor(self.scenario.eps_y)
+        return BoxSensor(scenario.eps_y)
 
-    def make_guard_obstacles(self) -> list[Box]:
+    @classmethod
+    def make_guard_obstacles(cls, scenario: Scenario, truth: Truth, settings: PlannerSettings) -> list[Box]:
         """Boxes of the full state space the certified box must miss: the plane obstacles x every other state."""
-        return self.scenario.state_obstacles()
+        return scenario.state_obstacles()
 
-    def objective_weights(self) -> np.ndarray:
-        return np.ones(self.scenario.state_box.dim)
+    @classmethod
+    def objective_weights(cls, scenario: Scenario, model: ReluMLP) -> np.ndarray:
+        return np.ones(scenario.state_box.dim)
+
+    @classmethod
+    def make_policy(cls, scenario: Scenario, model: ReluMLP, eps_x: np.ndarray,
+                    settings: PlannerSettings) -> WaypointPolicy:
+        """How the loop walks the reference: the paper's rule (pop a waypoint once it lies in the box)."""
+        return WaypointPolicy()
 
     @property
     def invariant(self):
@@ -198,33 +244,8 @@ class Platform:
             filt = C.contains if filt is None else (lambda x, f=filt: np.asarray(f(x), bool) & C.contains(x))
         return plan(self.scenario, self.model, settings, seed=seed, progress=progress, state_filter=filt)
 
-    # -- the real robot's geometry ------------------------------------------------------------------
     def plane_point(self, x) -> np.ndarray:
         return np.asarray(x, dtype=np.float64)[..., list(self.plane_dims)]
-
-    def clearance(self, x, border: bool = False) -> float:
-        """Distance from the real robot at state x to the nearest hazard: an obstacle or (``border``) the edge
-        of X's plane; negative by the penetration depth inside an obstacle.  Measured in the plane, to the
-        obstacles' plane projections (a lower bound for full-state obstacles)."""
-        plane = self.scenario.plane_box
-        p = self.plane_point(x)
-        best = float(np.min(np.minimum(p - plane.lower, plane.upper - p))) if border else float("inf")
-        for o in self.scenario.obstacles:
-            gap = np.maximum(o.lower - p, p - o.upper)
-            d = float(np.linalg.norm(np.maximum(gap, 0.0))) if np.any(gap > 0) else float(np.max(gap))
-            best = min(best, d)
-        return best
-
-    def collides(self, x) -> bool:
-        """True when the real robot at state x touches an obstacle (a full-state obstacle: the whole state in it)."""
-        if any(f is not None for f in self.scenario.full_obstacles):
-            return any(o.contains(np.asarray(x, float)) for o in self.scenario.state_obstacles())
-        p = self.plane_point(x)
-        return any(o.contains(p) for o in self.scenario.obstacles)
-
-    def outline(self, x) -> np.ndarray | None:
-        """The robot's outline in the plane at state x ((k, 2) polygon), or None for a point."""
-        return None
 
     # -- the waypoint and goal policy ------------------------------------------------------------------
     def passed(self, waypoint: np.ndarray, box: Box) -> bool:

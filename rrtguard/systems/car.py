@@ -16,6 +16,7 @@ from ..boxes import Box
 from ..planning.settings import PlannerSettings
 from ..scenario import SystemSpec
 from .base import Platform, WaypointPolicy
+from .truth import CarTruth
 
 __all__ = ["CarKinematics", "CarPlatform"]
 
@@ -44,8 +45,6 @@ class CarPlatform(Platform):
     name = "car"
     spec = SystemSpec(n_x=3, n_u=2, needs_eps_x=False, needs_eps_y=False)
     plane_labels = ("$p_x$ [m]", "$p_y$ [m]")
-    additive_model_error = False
-    clearance_of = "body"
     kinematics = CarKinematics()
     planner_defaults = PlannerSettings(goal_tolerance=1.5, steer="grid", time_limit=120.0,
                                        max_nodes=100_000, goal_bias=0.05, extend=10, heading_weight=5.0,
@@ -56,23 +55,31 @@ class CarPlatform(Platform):
     #: the pure-pursuit look-ahead (m): the guard aims at the first waypoint this far from the last box
     lookahead_m = 3.0
 
-    def __init__(self, scenario, model=None, eps_x=None, **kw):
+    @classmethod
+    def make_policy(cls, scenario, model, eps_x, settings) -> WaypointPolicy:
+        """A car cannot stop: look ahead over the waypoints and aim 3 m ahead (pure pursuit); the planner ends its
+        path within its goal tolerance of the goal, the loop pops within pop_tolerance of a box, and 1 m more
+        allows for the car's tracking error."""
+        return WaypointPolicy(lookahead=10, pop_tolerance=0.3, target_distance=cls.lookahead_m,
+                              goal_tolerance=float(settings.goal_tolerance) + 0.3 + 1.0)
+
+    @classmethod
+    def make_truth(cls, scenario, model) -> CarTruth:
         from ..body import CarBody
 
-        self.body = CarBody(wheelbase=self.kinematics.wheelbase)
-        super().__init__(scenario, model, eps_x, **kw)
-        # a car cannot stop: look ahead over the waypoints and aim 3 m ahead (pure pursuit); the planner ends its
-        # path within its goal tolerance of the goal, the loop pops within pop_tolerance of a box, and 1 m more
-        # allows for the car's tracking error
-        self.policy = WaypointPolicy(lookahead=10, pop_tolerance=0.3, target_distance=self.lookahead_m,
-                                     goal_tolerance=float(self.planner_settings.goal_tolerance) + 0.3 + 1.0)
+        return CarTruth(scenario, cls.kinematics, CarBody(wheelbase=cls.kinematics.wheelbase))
 
     def turning_radius(self) -> float:
         """The rear axle's minimum turning radius l / tan(delta_max) (m), delta_max from the map's U."""
-        U = self.scenario.control_box
-        return self.kinematics.wheelbase / np.tan(float(np.max(np.abs([U.lower[1], U.upper[1]]))))
+        return self._turning_radius(self.scenario)
 
-    def default_settings(self) -> PlannerSettings:
+    @classmethod
+    def _turning_radius(cls, scenario) -> float:
+        U = scenario.control_box
+        return cls.kinematics.wheelbase / np.tan(float(np.max(np.abs([U.lower[1], U.upper[1]]))))
+
+    @classmethod
+    def default_settings(cls, scenario, model, truth) -> PlannerSettings:
         """The car's defaults, with the clearance derived from the car, not a per-map key.
 
         The tree's reference can turn at the minimum radius R; a car that aims ``lookahead_m`` = L ahead
@@ -80,36 +87,36 @@ class CarPlatform(Platform):
         overhang ahead of the rear axle, which the loop steers -- swings sideways by (l + f) sin(L / R).  Every
         tree node's body keeps that much from the walls and X's edges (the body-grown boxes the guard must
         miss): 6 sin(3 / 7.3) = 2.4 m for the bundled car."""
-        reach = self.body.wheelbase + self.body.front_overhang
-        lag = min(self.lookahead_m / self.turning_radius(), np.pi / 2)
-        return replace(self.planner_defaults, clearance=round(float(reach * np.sin(lag)), 3))
+        reach = truth.body.wheelbase + truth.body.front_overhang
+        lag = min(cls.lookahead_m / cls._turning_radius(scenario), np.pi / 2)
+        return replace(cls.planner_defaults, clearance=round(float(reach * np.sin(lag)), 3))
 
-    def default_model(self):
+    @classmethod
+    def default_model(cls, scenario):
         from ..learning.car_model import load_shipped_car_model, shipped_car_eps_x
 
         return load_shipped_car_model(), shipped_car_eps_x()
 
-    def step(self, x, u) -> np.ndarray:
-        return self.kinematics.step(x, u)
-
-    def make_sensor(self):
+    @classmethod
+    def make_sensor(cls, scenario):
         from ..localization import BeaconLocalizer, BoxSensor
 
-        sc = self.scenario
+        sc = scenario
         if sc.eps_y is not None:
             return BoxSensor(sc.eps_y)
         return BeaconLocalizer.default_for(sc)
 
-    def make_guard_obstacles(self) -> list[Box]:
+    @classmethod
+    def make_guard_obstacles(cls, scenario, truth, settings) -> list[Box]:
         """The obstacles and X's plane edges (walls for the body), grown by the body per heading bin."""
         from ..body import edge_walls, guard_obstacles
 
-        sc = self.scenario
-        walls = list(sc.obstacles) + edge_walls(sc.plane_box)
-        return guard_obstacles(walls, sc.state_box, self.body, n_bins=int(self.planner_settings.body_bins))
+        walls = list(scenario.obstacles) + edge_walls(scenario.plane_box)
+        return guard_obstacles(walls, scenario.state_box, truth.body, n_bins=int(settings.body_bins))
 
-    def objective_weights(self) -> np.ndarray:
-        return np.array([1.0, 1.0, self.objective_heading_weight])
+    @classmethod
+    def objective_weights(cls, scenario, model) -> np.ndarray:
+        return np.array([1.0, 1.0, cls.objective_heading_weight])
 
     def planner_filter(self):
         """Tree nodes whose whole body keeps ``clearance`` from the obstacles: outside the guard's body-grown boxes
@@ -118,33 +125,6 @@ class CarPlatform(Platform):
 
         c = float(self.planner_settings.clearance)
         return boxes_filter(self.guard_obstacles, [c, c, 0.02])
-
-    def clearance(self, x, border: bool = False) -> float:
-        """Distance of the body polygon to the nearest obstacle (or X's plane edge); 0 on contact (shapely
-        distances are unsigned)."""
-        from shapely.geometry import box as sbox
-
-        sc = self.scenario
-        plane = sc.plane_box
-        poly = self.body.polygon(x)
-        frame = sbox(plane.lower[0], plane.lower[1], plane.upper[0], plane.upper[1])
-        best = (poly.distance(frame.exterior) if frame.contains(poly) else 0.0) if border else float("inf")
-        for o in sc.obstacles:
-            best = min(best, poly.distance(sbox(o.lower[0], o.lower[1], o.upper[0], o.upper[1])))
-        return float(best)
-
-    def collides(self, x) -> bool:
-        """The body touches an obstacle or leaves X's plane (its edges are walls for the body)."""
-        from shapely.geometry import box as sbox
-
-        sc = self.scenario
-        poly = self.body.polygon(x)
-        frame = sbox(sc.plane_box.lower[0], sc.plane_box.lower[1], sc.plane_box.upper[0], sc.plane_box.upper[1])
-        return not frame.contains(poly) or any(poly.intersects(sbox(o.lower[0], o.lower[1], o.upper[0], o.upper[1]))
-                                               for o in sc.obstacles)
-
-    def outline(self, x) -> np.ndarray:
-        return self.body.world_outline(x)
 
     def targets(self, waypoints, prior, horizon: int = 1) -> np.ndarray:
         """Pure pursuit: the waypoints ahead (``Platform.targets``) with their heading replaced by the bearing

@@ -50,8 +50,9 @@ import numpy as np
 from ..planning.settings import PlannerSettings
 from ..scenario import SystemSpec
 from ..step_scales import control_authority, step_reach, stopping_distance, stopping_steps
-from .base import DynamicsError, Platform, WaypointPolicy
+from .base import Platform, WaypointPolicy
 from .rest import rest_state
+from .truth import DynamicsError, FunctionTruth, NetTruth
 
 __all__ = ["CustomPlatform", "load_dynamics_module"]
 
@@ -90,94 +91,98 @@ def load_dynamics_module(name: str, folder: Path | None):
 class CustomPlatform(Platform):
     name = "custom"
     spec = SystemSpec(n_x=None, n_u=None, model=True)
-    additive_model_error = True
     #: how much less a control's effect on a non-plane state counts than on the plane (``objective_weights``)
     plane_priority = 0.4
 
-    def __init__(self, scenario, model=None, eps_x=None, **kw):
-        n_x, n_u = scenario.state_box.dim, scenario.control_box.dim
-        m = scenario.model or {}
-        self.state_names = m.get("state_names") or tuple(f"x{i}" for i in range(n_x))
-        self.control_names = m.get("control_names") or tuple(f"u{i}" for i in range(n_u))
-        self.plane_labels = (tuple(self.state_names[i] for i in scenario.plane) if m.get("state_names")
-                             else tuple(f"$x_{i}$" for i in scenario.plane))
-        # plots keep an equal aspect unless the map's names give the plane two different units, "p (m)", "v (m/s)"
-        units = [re.findall(r"[(\[]([^)\]]*)[)\]]\s*$", lab) for lab in self.plane_labels]
-        self.equal_aspect = not (all(units) and units[0] != units[1])
-        self.scenario = scenario
-        if model is None:   # the planner's defaults (asked for by Platform.__init__) are derived from the net
-            model, _ = self.default_model()
-        self._net = model
-        super().__init__(scenario, model, eps_x, **kw)
-        self.dynamics_name = (scenario.model or {}).get("dynamics")
-        self.dynamics = self._import_dynamics() if self.dynamics_name else None
-        self.additive_model_error = self.dynamics is None
-        # a system with inertia passes waypoints between two steps: a box within half a step's reach of a
-        # waypoint has reached it, per plane dimension (so in each dimension's own units, rad and rad/s alike)
-        pop = 0.5 * self._step_reach()
-        tol, floor = float(self.planner_settings.goal_tolerance), float(np.sum(self.eps_x[list(self.plane_dims)]))
-        if tol < floor:   # every certified box is at least eps_x wide on each side: the goal test could never pass
-            raise ValueError(f"{self.scenario.path or '<map>'}: [planner] goal_tolerance: {tol:g} is below the sum of "
-                             f"eps_x over the plane ({floor:g}), the least l1 half-width of a certified box, so no run "
-                             f"could reach the goal")
-        gs = scenario.goal_state
-        if gs is not None:   # a listed dimension's box is at least eps_x wide on each side, like the plane's
-            tight = [(d, e) for d, e in zip(gs.dims, gs.tolerance) if e < self.eps_x[d]]
-            if tight:
-                d, e = tight[0]
-                raise ValueError(f"{self.scenario.path or '<map>'}: [task] goal_state tolerance: {e:g} for state {d} "
-                                 f"is below its eps_x ({self.eps_x[d]:g}), the least half-width of a certified box, "
-                                 f"so no run could reach the goal")
-        self._goal_cache: dict = {}
-        self.policy = WaypointPolicy(lookahead=10, pop_tolerance=pop,
-                                     goal_tolerance=float(self.planner_settings.goal_tolerance))
+    # -- names and labels (from the map's [model] table) ---------------------------------------------------
+    @property
+    def state_names(self) -> tuple:
+        m = self.scenario.model or {}
+        return m.get("state_names") or tuple(f"x{i}" for i in range(self.scenario.state_box.dim))
 
-    def _where(self, key: str) -> str:
-        return f"{self.scenario.path or '<map>'}: [model] {key}"
+    @property
+    def control_names(self) -> tuple:
+        m = self.scenario.model or {}
+        return m.get("control_names") or tuple(f"u{i}" for i in range(self.scenario.control_box.dim))
 
-    def default_settings(self) -> PlannerSettings:
-        """The planner defaults derived from the map (module docstring)."""
+    @property
+    def plane_labels(self) -> tuple:
         sc = self.scenario
+        return (tuple(self.state_names[i] for i in sc.plane) if (sc.model or {}).get("state_names")
+                else tuple(f"$x_{i}$" for i in sc.plane))
+
+    @property
+    def equal_aspect(self) -> bool:
+        """Plots keep an equal aspect unless the map's names give the plane two units, "p (m)", "v (m/s)"."""
+        units = [re.findall(r"[(\[]([^)\]]*)[)\]]\s*$", lab) for lab in self.plane_labels]
+        return not (all(units) and units[0] != units[1])
+
+    @staticmethod
+    def _where(scenario, key: str) -> str:
+        return f"{scenario.path or '<map>'}: [model] {key}"
+
+    @classmethod
+    def default_settings(cls, scenario, model, truth) -> PlannerSettings:
+        """The planner defaults derived from the map and its net (module docstring)."""
+        sc = scenario
         d = list(sc.plane)
         side = float(np.min(sc.state_box.width[d]))
         eps = float(np.max((sc.eps_x + sc.eps_y)[d])) if sc.eps_x is not None and sc.eps_y is not None else 0.0
-        stop = stopping_distance(self._net, sc.state_box, sc.control_box, sc.plane)
-        hold = max(1, stopping_steps(self._net, sc.state_box, sc.control_box, sc.plane))   # a motion ~ one stop
+        stop = stopping_distance(model, sc.state_box, sc.control_box, sc.plane)
+        hold = max(1, stopping_steps(model, sc.state_box, sc.control_box, sc.plane))   # a motion ~ one stop
         return PlannerSettings(clearance=max(4 * eps, 0.01 * side, stop), goal_tolerance=0.02 * side, steer="grid",
                                time_limit=60.0, max_nodes=50_000, goal_bias=0.1, extend=10, heading_weight=0.0,
                                metric="full", hold=hold)
 
+    @classmethod
+    def make_policy(cls, scenario, model, eps_x, settings) -> WaypointPolicy:
+        """A system with inertia passes waypoints between two steps: a box within half a step's reach of a
+        waypoint has reached it, per plane dimension (so in each dimension's own units, rad and rad/s alike).
+        A goal tolerance no certified box can meet (below eps_x: every box is at least that wide on each side)
+        is a ValueError naming the field."""
+        P = list(scenario.plane)
+        pop = 0.5 * step_reach(model, scenario.state_box, scenario.control_box)[P]
+        tol, floor = float(settings.goal_tolerance), float(np.sum(eps_x[P]))
+        if tol < floor:
+            raise ValueError(f"{scenario.path or '<map>'}: [planner] goal_tolerance: {tol:g} is below the sum of "
+                             f"eps_x over the plane ({floor:g}), the least l1 half-width of a certified box, so no run "
+                             f"could reach the goal")
+        gs = scenario.goal_state
+        tight = [] if gs is None else [(d, e) for d, e in zip(gs.dims, gs.tolerance) if e < eps_x[d]]
+        if tight:
+            d, e = tight[0]
+            raise ValueError(f"{scenario.path or '<map>'}: [task] goal_state tolerance: {e:g} for state {d} is below "
+                             f"its eps_x ({eps_x[d]:g}), the least half-width of a certified box, so no run could "
+                             f"reach the goal")
+        return WaypointPolicy(lookahead=10, pop_tolerance=pop, goal_tolerance=tol)
+
     # -- the model -------------------------------------------------------------------------------
-    def default_model(self):
+    @classmethod
+    def default_model(cls, scenario):
         """The map's ``[model] file``; its input must be n_x + n_u wide and its output n_x."""
         from ..io import load_model_with_extras
 
-        sc = self.scenario
+        sc = scenario
         f = Path(sc.model["file"])
         if not f.is_file():
-            raise ValueError(f"{self._where('file')}: no such model file {f}")
+            raise ValueError(f"{cls._where(sc, 'file')}: no such model file {f}")
         try:
             net, _ = load_model_with_extras(f)
         except ValueError as exc:
-            raise ValueError(f"{self._where('file')}: {exc}") from None
+            raise ValueError(f"{cls._where(sc, 'file')}: {exc}") from None
         n_x, n_u = sc.state_box.dim, sc.control_box.dim
         if net.n_in != n_x + n_u or net.n_out != n_x:
-            raise ValueError(f"{self._where('file')}: {f.name} maps {net.n_in} inputs to {net.n_out} outputs, but "
+            raise ValueError(f"{cls._where(sc, 'file')}: {f.name} maps {net.n_in} inputs to {net.n_out} outputs, but "
                              f"the map's bounds need {n_x + n_u} inputs (state {n_x} + control {n_u}) and {n_x} "
                              f"outputs")
         return net, None
-
-    def _step_reach(self) -> np.ndarray:
-        """The largest change of each plane dimension in one model step, sampled over X x U (``step_reach``)."""
-        sc = self.scenario
-        return step_reach(self.model, sc.state_box, sc.control_box)[list(self.plane_dims)]
 
     def goal_waypoint(self, last: np.ndarray) -> np.ndarray:
         """The goal position, the ``[task] goal_state`` values in its dimensions, and every other state at rest
         (``rest.rest_state`` next to ``last``): a system with inertia must stop there, not pass through it at the
         last waypoint's speed."""
         key = tuple(np.asarray(last, float).tolist())
-        if self._goal_cache.get("key") != key:
+        if getattr(self, "_goal_cache", {}).get("key") != key:
             sc = self.scenario
             w = np.array(last, dtype=np.float64)
             w[list(self.plane_dims)] = sc.goal
@@ -230,7 +235,8 @@ class CustomPlatform(Platform):
             window = self.plane_point(np.array(waypoints[: self.policy.lookahead]))
             del waypoints[: int(np.argmin(np.linalg.norm(window - c, axis=1)))]
 
-    def objective_weights(self) -> np.ndarray:
+    @classmethod
+    def objective_weights(cls, scenario, model) -> np.ndarray:
         """The guard's l1 weights (eq. mip_objective): 1 on the plane, and on another state d
         ``plane_priority`` a_plane / a_d, a the ``control_authority`` (how far U moves each state in one step,
         a_plane the smaller of the plane's two).  A one-step guard moves the other states (a velocity, say) far
@@ -239,54 +245,48 @@ class CustomPlatform(Platform):
         a control's effect on any other state is worth ``plane_priority`` < 1 of its effect on the position,
         which keeps the plane first.  ``plane_priority`` = 0.4 gives 0.02 on maps/double_integrator.toml, the
         value tracked to the goal there for seeds 1-3 in every disturbance mode by hand (0.1 got stuck in 3 of 9)."""
-        sc = self.scenario
-        a = control_authority(self.model, sc.state_box, sc.control_box)
-        P = list(self.plane_dims)
+        sc = scenario
+        a = control_authority(model, sc.state_box, sc.control_box)
+        P = list(sc.plane)
         a_plane = float(np.min(a[P]))
-        w = np.where(a > 0, self.plane_priority * a_plane / np.where(a > 0, a, 1.0), 1.0)
+        w = np.where(a > 0, cls.plane_priority * a_plane / np.where(a > 0, a, 1.0), 1.0)
         w[P] = 1.0
         return w
 
     # -- the true system ---------------------------------------------------------------------------
-    def _import_dynamics(self):
-        """Import ``module:function`` (``load_dynamics``) from a trusted map; check it once on the start state and
-        U's centre."""
-        sc = self.scenario
+    @classmethod
+    def make_truth(cls, scenario, model):
+        """The user's dynamics (``FunctionTruth``) from a trusted map, imported and checked once on the start state
+        and U's centre; else the net itself (``NetTruth``, the loop adds the model error)."""
+        name = (scenario.model or {}).get("dynamics")
+        if not name:
+            return NetTruth(scenario, model)
+        sc = scenario
         if not sc.model.get("trusted"):
-            raise ValueError(f"{self._where('dynamics')}: {self.dynamics_name!r} is code the map would run; load the "
+            raise ValueError(f"{cls._where(sc, 'dynamics')}: {name!r} is code the map would run; load the "
                              f"map with trust_code=True (command line: --trust-code)")
-        mod, _, fn = self.dynamics_name.partition(":")
+        mod, _, fn = name.partition(":")
         folder = Path(sc.path).resolve().parent if sc.path else None
         try:
             module = load_dynamics_module(mod, folder)
         except ImportError as exc:
-            raise ValueError(f"{self._where('dynamics')}: {exc}") from None
+            raise ValueError(f"{cls._where(sc, 'dynamics')}: {exc}") from None
         f = getattr(module, fn, None)
         if not callable(f):
-            raise ValueError(f"{self._where('dynamics')}: module {mod!r} has no function {fn!r}")
-        self._f = f
+            raise ValueError(f"{cls._where(sc, 'dynamics')}: module {mod!r} has no function {fn!r}")
+        truth = FunctionTruth(sc, f, name)
         try:
-            self.step(sc.start, sc.control_box.center)
+            truth.step(sc.start, sc.control_box.center)
         except DynamicsError as exc:
-            raise ValueError(f"{self._where('dynamics')}: checked on the start state and U's centre: {exc}") from None
-        return f
+            raise ValueError(f"{cls._where(sc, 'dynamics')}: checked on the start state and U's centre: "
+                             f"{exc}") from None
+        return truth
 
-    def step(self, x, u) -> np.ndarray:
-        """The user's dynamics when given (a failure raises ``DynamicsError``), else the net itself (the loop adds
-        the model error)."""
-        if getattr(self, "_f", None) is None:
-            return self.model.step(x, u)
-        n_x = self.scenario.state_box.dim
-        try:
-            out = self._f(np.array(x, dtype=np.float64), np.array(u, dtype=np.float64))
-            xn = np.asarray(out, dtype=np.float64)
-        except KeyboardInterrupt:
-            raise
-        except BaseException as exc:  # SystemExit too: a user's sys.exit ends the run as error, not the program
-            raise DynamicsError(f"{self.dynamics_name}(x, u) raised {type(exc).__name__}: {exc} "
-                                f"(x = {np.round(x, 6).tolist()}, u = {np.round(u, 6).tolist()})") from None
-        if xn.shape != (n_x,):
-            raise DynamicsError(f"{self.dynamics_name}(x, u) returned shape {xn.shape}, expected ({n_x},)")
-        if not np.all(np.isfinite(xn)):
-            raise DynamicsError(f"{self.dynamics_name}(x, u) returned a non-finite state {xn.tolist()}")
-        return xn
+    @property
+    def dynamics_name(self) -> str | None:
+        return (self.scenario.model or {}).get("dynamics")
+
+    @property
+    def dynamics(self):
+        """The user's f(x, u) when the map gives ``dynamics``, else None."""
+        return getattr(self.truth, "f", None)

@@ -5,12 +5,11 @@ domain), its sensor a box around the true state, and the paper's waypoint rule a
 """
 from __future__ import annotations
 
-import numpy as np
-
 from ..model import robot_net
 from ..planning.settings import PlannerSettings
 from ..scenario import SystemSpec
 from .base import Platform
+from .truth import RobotTruth
 
 __all__ = ["RobotPlatform"]
 
@@ -19,12 +18,13 @@ class RobotPlatform(Platform):
     name = "robot"
     spec = SystemSpec(n_x=2, n_u=2)
     plane_labels = ("x", "y")
-    additive_model_error = True
     planner_defaults = PlannerSettings(clearance=0.2, goal_tolerance=1e-6, steer="clip", time_limit=60.0,
                                        max_nodes=50_000, goal_bias=0.05, extend=10, heading_weight=0.0)
 
-    def default_model(self):
+    @classmethod
+    def default_model(cls, scenario):
         return robot_net(), None
 
-    def step(self, x, u) -> np.ndarray:
-        return np.asarray(x, float) + np.asarray(u, float)
+    @classmethod
+    def make_truth(cls, scenario, model):
+        return RobotTruth(scenario)
