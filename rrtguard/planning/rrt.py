@@ -406,15 +406,9 @@ class ReachTree:
             xn = self.model.step(x, u)
             if self.safe.contains_point(xn) and not self._duplicate(xn):
                 return xn, u
-        # the nearest unspent safe reachable point (spent so no later sample re-adds it)
-        m = self._dims(pos_only)
-        d = np.where(self.valid[i], np.abs(self.RZt[:m, i] - qz[:m, None]).sum(axis=0), np.inf)
-        k = int(np.argmin(d))
-        if not d[k] < d_node:
+        k = self._take_nearest(i, qz, d_node, pos_only)
+        if k is None:
             return None
-        self.valid[i, k] = False
-        self.alive[i] = self.valid[i].any()
-        self._bound(i)
         u = self.grid[k].copy()
         xn = self.model.step(x, u)   # recomputed alone: the edge is x_j = f~(x_i, u) exactly, not to BLAS rounding
         return (xn, u) if self.safe.contains_point(xn) else None
@@ -460,6 +454,12 @@ class ReachTree:
         if self.hold == 1:
             new = self.steer_from(i, qz, d_node, pos_only)
             return None if new is None else (new[0][None], new[1])
+        k = self._take_nearest(i, qz, d_node, pos_only)
+        return None if k is None else self._hold_from(i, self.grid[k].copy(), int(self.tk[i, k]))
+
+    def _take_nearest(self, i: int, qz: np.ndarray, d_node: float, pos_only: bool) -> int | None:
+        """The grid index of node i's unspent reachable point nearest qz (closer than ``d_node``), marked spent so
+        no later sample re-adds it; None when there is none."""
         m = self._dims(pos_only)
         d = np.where(self.valid[i], np.abs(self.RZt[:m, i] - qz[:m, None]).sum(axis=0), np.inf)
         k = int(np.argmin(d))
@@ -468,7 +468,7 @@ class ReachTree:
         self.valid[i, k] = False
         self.alive[i] = self.valid[i].any()
         self._bound(i)
-        return self._hold_from(i, self.grid[k].copy(), int(self.tk[i, k]))
+        return k
 
     def goal_steps(self, i: int, goal: np.ndarray, tol: float):
         """``goal_step`` for any ``hold``: (states (t, n_x), u) reaching the goal position within ``tol`` from
