@@ -66,7 +66,7 @@ class Problem:
     def __init__(self, path: str):
         self.sc = sc = load_scenario(path)
         self.platform = p = make_platform(sc)
-        self.st = st = p.planner_settings
+        self.st = st = p.plan_settings()   # the settings plan() runs with (custom: half the run's goal tolerance)
         self.P = list(sc.plane)
         full = any(f is not None for f in sc.full_obstacles)
         obstacles = sc.state_obstacles() if full else sc.obstacles

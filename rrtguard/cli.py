@@ -217,7 +217,8 @@ def cmd_plan_and_track(args) -> int:
     bar, progress = _track_bar(args, len(result.reference))
     try:
         tr = track(platform, result.reference, seed=args.seed, disturbance=args.disturbance,
-                   max_steps=args.max_steps, progress=progress, adversary=make_adversary(platform, args.disturbance))
+                   max_steps=args.max_steps, progress=progress, adversary=make_adversary(platform, args.disturbance),
+                   controls=result.reference_controls)
     except KeyboardInterrupt:
         raise
     except BaseException as exc:  # a bug (the loop reports a user's failing function itself): status error

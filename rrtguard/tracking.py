@@ -70,6 +70,7 @@ class TrackResult:
     box_escapes: int = 0
     infeasible_steps: int = 0        # guard calls that gave no certified control
     fallback_steps: int = 0          # steps that applied the re-certified tail of the previous plan
+    short_steps: int = 0             # horizon > 1: steps that applied the horizon-1 guard's control (no N-step plan)
     guard_ms: list[float] = field(default_factory=list)   # wall time of every guard.solve call
     records: list[StepRecord] = field(default_factory=list)
     message: str = ""
@@ -107,13 +108,24 @@ def polyline_distance(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     return np.linalg.norm(P - (a + t[..., None] * ab), axis=-1).min(axis=1)
 
 
-def _guarded_control(platform: Platform, guard, meas, x_ref, res: TrackResult, obs, tail, prior):
+#: the loop's last trust region before the full MILP: this many times the guard's own
+WIDE = 4.0
+
+
+def _guarded_control(platform: Platform, guard, meas, x_ref, res: TrackResult, obs, tail, prior, nominal=None,
+                     short=None):
     """One guard call and the loop's own re-check: (solution, None) when the control may be applied, else
     (solution, (status, message)) -- ``error`` when the guard failed or its ``optimal`` is refuted.
 
-    Shifted-tail fallback: when the MILP finds no certified control and ``tail`` (the last applied plan's
-    remaining controls, horizon > 1) is not empty, the tail is re-certified from this measurement intersected
-    with the last certified box (``SafetyGuard.recertify``) and used when every one of its boxes passes.
+    With a horizon and a guard with a trust region, a ladder of ever costlier tries, the first certified one
+    applied: the region around ``tail`` (the last applied plan's remaining controls, shifted); the shifted-tail
+    fallback, ``tail`` itself re-certified from this measurement intersected with the last certified box
+    (``SafetyGuard.recertify``); the region around ``nominal`` (the reference path's own controls toward this
+    step's targets: the centre on the first step, or after a step without a plan); both regions ``WIDE`` times
+    wider; then ``short()``, the horizon-1 guard (exact, milliseconds), counted in ``short_steps``: its control is
+    certified for the next box like any other, it only comes without an N-step plan behind it.  The full N-step
+    MILP (seconds at N = 10) would add nothing there: its first step is a horizon-1 plan, so when the horizon-1
+    guard has none it has none either.  Without ``short`` the full MILP is the last rung.
     The loop's re-check starts from the same input set as the guard call whose control it applies (the
     measurement alone for ``solve``, the measurement cap ``prior`` for the tail: ``MeasuredSet``)."""
     from .control.certificate import certify_measured
@@ -121,17 +133,31 @@ def _guarded_control(platform: Platform, guard, meas, x_ref, res: TrackResult, o
 
     sc = platform.scenario
     t0 = time.perf_counter()
-    # the last plan's tail centres the guard's trust region, when it has one (SafetyGuard.solve)
     xr = x_ref if len(x_ref) > 1 else x_ref[0]
-    # without a certified control there, the shifted tail, and only without that the full MILP (seconds at N = 10)
-    sol = (guard.solve(meas.y, meas.eps_y, xr) if tail is None or not len(tail) else
-           guard.solve(meas.y, meas.eps_y, xr, hint=tail, full=False))
-    used_prior = None
-    if sol.status in ("infeasible", "uncertified", "timeout") and tail is not None and len(tail):
-        kept = guard.recertify(meas.y, meas.eps_y, tail, prior)
-        if kept.ok:
-            sol, used_prior = kept, prior
-            res.fallback_steps += 1
+    has_tail = tail is not None and len(tail) > 0
+    failed = ("infeasible", "uncertified", "timeout")
+    sol, used_prior = None, None
+    # the ladder, cheapest first: the trust region around the shifted plan; that plan re-certified as it is; the
+    # region around the path's own controls; both regions WIDE times wider; the full MILP (seconds at N = 10)
+    trusts = getattr(guard, "trust", None) is not None   # without a region a hint only warm-starts the full MILP
+    U = sc.control_box
+    wide = np.minimum(1.0, WIDE * np.asarray(guard.trust) / (U.upper - U.lower)) if trusts else None  # fractions
+    centres = [c for c in (tail if has_tail else None, nominal if trusts else None) if c is not None]
+    for i, (hint, trust) in enumerate([(c, None) for c in centres] + [(c, wide) for c in centres if wide is not None]):
+        if i == 1 and has_tail:
+            kept = guard.recertify(meas.y, meas.eps_y, tail, prior)
+            if kept.ok:
+                sol, used_prior = kept, prior
+                res.fallback_steps += 1
+                break
+        sol = guard.solve(meas.y, meas.eps_y, xr, hint=hint, trust=trust, full=False)
+        if sol.status not in failed:
+            break
+    if sol is None or sol.status in failed:
+        one = short() if short is not None and centres else None
+        if one is not None:
+            sol = one.solve(meas.y, meas.eps_y, x_ref[0])
+            res.short_steps += int(sol.status == "optimal")
         else:
             sol = guard.solve(meas.y, meas.eps_y, xr)
     res.guard_ms.append((time.perf_counter() - t0) * 1e3)
@@ -177,8 +203,13 @@ def _record(k, x, meas, x_ref, u_cmd, u_applied, box: Box, x_next, sol, guard_ms
 
 def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturbance: str = "uniform",
           max_steps: int = 2000, retries: int = 3, guard=None, progress: Callable | None = None,
-          adversary=None) -> TrackResult:
+          adversary=None, controls: np.ndarray | None = None, short_guard: bool = True) -> TrackResult:
     """Run the closed loop from the scenario's start along ``reference`` (waypoints, start excluded).
+
+    ``controls``: the reference's own controls (row i leads to waypoint i: ``PlanResult.reference_controls``);
+    with a horizon they centre the guard's trust region where there is no previous plan to shift.
+    ``short_guard``: with a horizon, a step whose trust regions hold no N-step plan applies the horizon-1 guard's
+    certified control (``short_steps``) instead of solving the full N-step MILP (``_guarded_control``).
 
     ``disturbance``: ``uniform`` or ``corners`` (see ``systems.draw_disturbance``), or ``adversarial`` with an
     ``adversary`` object (``rrtguard.adversary``).  ``retries``: re-measurements after the guard finds no
@@ -195,19 +226,34 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
     waypoints = [np.asarray(w, float) for w in reference]
     if not waypoints:
         raise ValueError("the reference path is empty")
+    n_ref = len(waypoints)
+    if controls is not None:
+        controls = np.asarray(controls, dtype=np.float64).reshape(n_ref, sc.control_box.dim)
     x = np.asarray(sc.start, float).copy()
     prior: Box | None = None
     truth = platform.truth   # the simulator's side: true step, collisions, clearance (never the guard's input)
     res = TrackResult(min_clearance=truth.clearance(x))
     horizon = int(getattr(guard, "horizon", 1))
     tail = None   # the remaining controls of the last applied plan (the shifted-tail fallback)
+    one_step = []   # the horizon-1 guard, built on first use
+
+    def short():
+        if not one_step:
+            one_step.append(platform.make_guard(horizon=1))
+        return one_step[0]
     for k in range(max_steps):
         x_ref = platform.targets(waypoints, prior, horizon)
+        nominal = None
+        if controls is not None and horizon > 1:
+            # waypoints are popped from the front only: waypoint j of the list is reference row n_ref - len + j
+            rows = n_ref - len(waypoints) + platform.target_indices(waypoints, prior, horizon)
+            nominal = controls[np.clip(rows, 0, n_ref - 1)]
         if adversary is not None:
             adversary.begin_step(x)   # the adversary knows the true state (rrtguard.adversary)
         for _ in range(retries + 1):
             meas = platform.sensor.measure(x, rng, draw, prior=prior)
-            sol, failure = _guarded_control(platform, guard, meas, x_ref, res, obs, tail, prior)
+            sol, failure = _guarded_control(platform, guard, meas, x_ref, res, obs, tail, prior, nominal,
+                                            short if short_guard and horizon > 1 else None)
             if failure is None or failure[0] == RunStatus.ERROR:
                 break
             res.infeasible_steps += 1

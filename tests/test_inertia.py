@@ -167,3 +167,67 @@ def test_state_names_label_plots_and_set_the_aspect(tmp_path):
                                 'state_names = ["p_x", "p_y"]'))
     with pytest.raises(ValueError, match=r"\[model\] state_names: expected 4 strings"):
         load_scenario(bad)
+
+
+def test_the_planner_aims_inside_the_runs_goal_tolerance_and_the_path_carries_its_controls():
+    # custom systems: the run wants the whole certified box within goal_tolerance, so the path ends within half
+    # of it (a path ending on the rim would leave the box that tracks it outside); an explicit override stays
+    p = make_platform(load_scenario(MAPS / "unicycle.toml"))
+    tol = p.policy.goal_tolerance
+    assert p.plan_settings().goal_tolerance == pytest.approx(0.5 * tol)
+    assert p.plan_settings(goal_tolerance=0.3).goal_tolerance == 0.3
+    r = p.plan(seed=1, max_nodes=30_000, time_limit=120.0)
+    assert r.solved
+    end = r.reference[-1][list(p.plane_dims)]
+    assert np.abs(end - p.scenario.goal).sum() <= 0.5 * tol + 1e-12
+    # reference_controls: row i drives the previous path state to waypoint i under the model, exactly
+    U = r.reference_controls
+    prev = np.vstack([r.nodes[r.path[0]][None], r.reference[:-1]])
+    assert U.shape == (len(r.reference), p.scenario.control_box.dim)
+    np.testing.assert_allclose(p.model.step(prev, U), r.reference, atol=1e-12, rtol=0)
+
+
+def test_a_horizon_starts_from_the_paths_own_controls(monkeypatch):
+    # with a horizon and no previous plan, the first guard call centres its trust region on the path's controls
+    # (full=False), not the full MILP (seconds at N = 10)
+    p = make_platform(load_scenario(DI), horizon=4)
+    r = p.plan(seed=0, max_nodes=20_000, time_limit=120.0)
+    guard = p.make_guard()
+    calls = []
+    solve = guard.solve
+    monkeypatch.setattr(guard, "solve", lambda *a, **kw: calls.append(kw) or solve(*a, **kw))
+    tr = track(p, r.reference, seed=0, max_steps=3, guard=guard, controls=r.reference_controls)
+    assert tr.steps == 3 and tr.collisions == 0 and tr.box_escapes == 0
+    first = calls[0]
+    assert first.get("full") is False
+    np.testing.assert_allclose(first["hint"], r.reference_controls[:4])
+
+
+def test_without_an_n_step_plan_in_the_regions_the_step_applies_the_one_step_guards_control(monkeypatch):
+    # every trust region fails (simulated): the loop applies the horizon-1 guard's certified control, counts it in
+    # short_steps and never calls the full N-step MILP; with short_guard=False the full MILP is the last rung
+    import dataclasses
+
+    p = make_platform(load_scenario(DI), horizon=4)
+    r = p.plan(seed=0, max_nodes=20_000, time_limit=120.0)
+    for short_guard in (True, False):
+        guard = p.make_guard()
+        full_calls = []
+        solve = guard.solve
+
+        def failing(*a, _solve=solve, _calls=full_calls, **kw):
+            if "hint" in kw:   # a trust region: pretend it holds no certified plan
+                return dataclasses.replace(_solve(*a, **kw), status="infeasible")
+            _calls.append(1)
+            return _solve(*a, **kw)
+
+        monkeypatch.setattr(guard, "solve", failing)
+        tr = track(p, r.reference, seed=1, max_steps=4, guard=guard, controls=r.reference_controls,
+                   short_guard=short_guard)
+        assert tr.steps == 4 and tr.collisions == 0 and tr.box_escapes == 0
+        if short_guard:
+            assert tr.short_steps == 4 and not full_calls
+            assert all(len(rec.box_lower) == 4 and rec.pred_lower is None for rec in tr.records)   # one box each
+        else:
+            # the full MILP's plans, then their shifted tails re-certified as they are
+            assert tr.short_steps == 0 and full_calls and len(full_calls) + tr.fallback_steps == 4

@@ -62,6 +62,13 @@ class PlanResult:
     seed: int = 0
     settings: dict = field(default_factory=dict)
 
+    @property
+    def reference_controls(self) -> np.ndarray:
+        """(P, n_u): row i is the control of the edge into waypoint i (``reference[i] = f~(previous, u)``)."""
+        into = np.zeros(len(self.nodes), dtype=np.int64)   # every node but the root has one edge into it
+        into[self.edges[:, 1]] = np.arange(len(self.edges))
+        return self.controls[into[self.path[1:]]]
+
     def summary(self) -> str:
         """One line of planning figures: nodes, edges, time, waypoints, path length."""
         return (f"{self.n_nodes} nodes, {self.n_edges} edges, {self.plan_s:.2f} s, {len(self.reference)} waypoints, "

@@ -234,11 +234,15 @@ class Platform:
         """An extra validity test for tree nodes (states (N, n_x) -> (N,) bool), or None."""
         return None
 
+    def plan_settings(self, **overrides) -> PlannerSettings:
+        """The settings the planner runs with: this platform's (``overrides`` replace given ones)."""
+        return self.planner_settings.resolve(**overrides)
+
     def plan(self, seed: int = 0, progress=None, **overrides):
-        """The reachability-guided RRT with this platform's settings (``overrides`` replace given ones)."""
+        """The reachability-guided RRT with ``plan_settings(**overrides)``."""
         from ..planning.rrt import plan
 
-        settings = self.planner_settings.resolve(**overrides)
+        settings = self.plan_settings(**overrides)
         filt, C = self.planner_filter() if settings.body else None, self.invariant
         if C is not None:  # tree nodes inside the invariant set: the guard can hold every one of them
             filt = C.contains if filt is None else (lambda x, f=filt: np.asarray(f(x), bool) & C.contains(x))

@@ -134,6 +134,16 @@ class CustomPlatform(Platform):
                                time_limit=60.0, max_nodes=50_000, goal_bias=0.1, extend=10, heading_weight=0.0,
                                metric="full", hold=hold)
 
+    def plan_settings(self, **overrides) -> PlannerSettings:
+        """The planner aims at half the goal tolerance: ``goal_tolerance`` is the run's (the whole certified box
+        within it), and a path that ended at its rim would leave the box that tracks it, which is itself wide and
+        a little off the path, outside; the other half is theirs.  An explicit ``goal_tolerance`` override is the
+        planner's own."""
+        st = super().plan_settings(**overrides)
+        if overrides.get("goal_tolerance") is not None:
+            return st
+        return st.resolve(goal_tolerance=0.5 * float(self.policy.goal_tolerance))
+
     @classmethod
     def make_policy(cls, scenario, model, eps_x, settings) -> WaypointPolicy:
         """A system with inertia passes waypoints between two steps: a box within half a step's reach of a
