@@ -239,8 +239,11 @@ def cmd_plan_and_track(args) -> int:
 
         animate_track(platform, result, tr, out / "track.gif")
     g = summary["guard_ms"] or {"median": float("nan"), "p90": float("nan")}
+    kinds = [f"{n} {what}" for n, what in ((tr.fallback_steps, "on the shifted tail"),
+                                           (tr.short_steps, "by the horizon-1 guard")) if n]
+    steps = f" ({', '.join(kinds)})" if kinds else ""
     print(f"rrtguard: {tr.status}: {tr.message}; collisions {tr.collisions}, box escapes {tr.box_escapes}, "
-          f"guard {g['median']:.2f} ms median / {g['p90']:.2f} ms p90; wrote {out}/")
+          f"guard {g['median']:.2f} ms median / {g['p90']:.2f} ms p90{steps}; wrote {out}/")
     if tr.status == RunStatus.ERROR:
         return EXIT_ERROR
     return EXIT_OK if tr.reached_goal else EXIT_FAILED

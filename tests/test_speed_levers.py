@@ -187,3 +187,26 @@ def test_shifted_plan_and_hint_validation():
         g.solve(p["y"], p["eps_y"], p["x_ref"], trust=0.1)
     with pytest.raises(ValueError, match="guard.solve: trust"):
         g.solve(p["y"], p["eps_y"], p["x_ref"], hint=[[0.0, 0.0]], trust=-1.0)
+
+
+@settings(max_examples=15, **SETTINGS)
+@given(seed=st.integers(0, 10**6))
+def test_a_region_milp_over_the_binary_limit_is_declined_unsolved(seed):
+    """``region_binaries_max``: the trust region's MILP with more free binaries is declined (timeout, nothing
+    solved, no control); within the limit the same call is the region's answer as before."""
+    p = random_problem(seed, 2, (4, 3), 2)
+    hint = np.random.default_rng(seed).uniform(-1, 1, (2, 2))
+    g = make_guard(p, horizon=2)
+    g.trust_lp = False
+    free = g.solve(p["y"], p["eps_y"], p["x_ref"], hint=hint, trust=0.3, full=False)
+    g.region_binaries_max = max(free.n_binaries - 1, 0)
+    capped = g.solve(p["y"], p["eps_y"], p["x_ref"], hint=hint, trust=0.3, full=False)
+    if free.n_binaries == 0:
+        assert capped.status == free.status      # nothing to decline
+    else:
+        assert capped.status == "timeout" and capped.u is None and "declined" in capped.message
+    g.region_binaries_max = free.n_binaries
+    again = g.solve(p["y"], p["eps_y"], p["x_ref"], hint=hint, trust=0.3, full=False)
+    assert again.status == free.status
+    if free.status == "optimal":
+        assert _close(again.objective, free.objective)

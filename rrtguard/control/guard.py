@@ -143,6 +143,9 @@ class SafetyGuard:
         self.mip_start = False  # a hint as HiGHS MIP start (measured slower: HiGHS completes it by a sub-MIP)
         #: with a trust region, first the LP with every binary fixed as at the hint (``trust.fix_to_hint``)
         self.trust_lp = True
+        #: a trust region's MILP with more free binaries than this is declined (status timeout, at once) instead of
+        #: solved (seconds at N = 10): for a caller with cheaper fallbacks (the closed loop's ladder); None: no limit
+        self.region_binaries_max: int | None = None
         self._phase_solver = None
         self._make_backend(self.n_slots)
         # horizon 1, one or two controls: the exact vertex enumeration first, the MILP when it does not apply
@@ -484,6 +487,10 @@ class SafetyGuard:
                                        U.lower, U.upper, self.eps_u, self.eps_x)
                     data = fix_to_hint(data, step.stages, point)[0]
             n_bin = data.n_free_binaries()
+            if regions is not None and self.region_binaries_max is not None and n_bin > self.region_binaries_max:
+                return self._fail("timeout", f"the trust region's MILP keeps {n_bin} free binaries (more than "
+                                  f"region_binaries_max = {self.region_binaries_max}): declined unsolved", t0, n_bin,
+                                  0.0, n_obs)
             start = None if hint is None or not self.mip_start else (data.cols["u"].reshape(-1), hint.reshape(-1))
             solver = self._solver_for(u_nom is not None)
             out = solver.solve(data) if start is None else solver.solve(data, hint=start)
