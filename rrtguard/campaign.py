@@ -139,7 +139,8 @@ def run_one(spec: RunSpec) -> dict:
         guard = platform.make_guard(**({} if spec.horizon is None else {"horizon": spec.horizon}))
         tr = track(platform, result.reference, seed=spec.seed, disturbance=spec.mode, max_steps=spec.max_steps,
                    retries=spec.retries, adversary=make_adversary(platform, spec.mode), guard=guard,
-                   controls=result.reference_controls)
+                   controls=result.reference_controls,
+                   replan=lambda x, i: platform.plan(seed=spec.seed + 1000 * i, start=x, time_limit=spec.plan_time))
         rec.update(track_fields(platform, tr), guard_ms_samples=[round(float(g), 3) for g in tr.guard_ms])
     except KeyboardInterrupt:
         raise

@@ -218,7 +218,8 @@ def cmd_plan_and_track(args) -> int:
     try:
         tr = track(platform, result.reference, seed=args.seed, disturbance=args.disturbance,
                    max_steps=args.max_steps, progress=progress, adversary=make_adversary(platform, args.disturbance),
-                   controls=result.reference_controls)
+                   controls=result.reference_controls,
+                   replan=lambda x, i: platform.plan(seed=args.seed + 1000 * i, start=x, time_limit=args.plan_time))
     except KeyboardInterrupt:
         raise
     except BaseException as exc:  # a bug (the loop reports a user's failing function itself): status error
@@ -239,8 +240,9 @@ def cmd_plan_and_track(args) -> int:
 
         animate_track(platform, result, tr, out / "track.gif")
     g = summary["guard_ms"] or {"median": float("nan"), "p90": float("nan")}
-    kinds = [f"{n} {what}" for n, what in ((tr.fallback_steps, "on the shifted tail"),
-                                           (tr.short_steps, "by the horizon-1 guard")) if n]
+    kinds = [f"{n} {what}" for n, what in ((tr.fallback_steps, "steps on the shifted tail"),
+                                           (tr.short_steps, "steps by the horizon-1 guard"),
+                                           (len(tr.replans), "replans")) if n]
     steps = f" ({', '.join(kinds)})" if kinds else ""
     print(f"rrtguard: {tr.status}: {tr.message}; collisions {tr.collisions}, box escapes {tr.box_escapes}, "
           f"guard {g['median']:.2f} ms median / {g['p90']:.2f} ms p90{steps}; wrote {out}/")

@@ -35,7 +35,8 @@ def value_stats(values, keys=("median", "p90", "p99", "max")) -> dict | None:
 def empty_record(**fields) -> dict:
     """A run's record before (or without) tracking: status ``error`` until a caller says otherwise."""
     base = {"status": "error", "reached": False, "message": "", "steps": 0, "collisions": 0, "box_escapes": 0,
-            "infeasible_steps": 0, "fallback_steps": 0, "short_steps": 0, "min_clearance": None, "guard_ms": None,
+            "infeasible_steps": 0, "fallback_steps": 0, "short_steps": 0, "replans": 0, "min_clearance": None,
+            "guard_ms": None,
             "guard_binaries": None, "tracking_error": {"mean": None, "max": None}, "plan_s": 0.0,
             "path_waypoints": 0}
     return base | fields
@@ -54,7 +55,7 @@ def track_fields(platform, tr) -> dict:
         "status": str(tr.status), "reached": bool(tr.reached_goal), "message": tr.message, "steps": int(tr.steps),
         "collisions": int(tr.collisions), "box_escapes": int(tr.box_escapes),
         "infeasible_steps": int(tr.infeasible_steps), "fallback_steps": int(tr.fallback_steps),
-        "short_steps": int(tr.short_steps),
+        "short_steps": int(tr.short_steps), "replans": len(tr.replans), "replan_steps": list(tr.replans),
         "min_clearance": finite_or_none(tr.min_clearance), "clearance_of": platform.truth.clearance_of,
         "tracking_error": tr.tracking_error_stats(),
         "guard_ms": value_stats(tr.guard_ms),

@@ -71,6 +71,7 @@ class TrackResult:
     infeasible_steps: int = 0        # guard calls that gave no certified control
     fallback_steps: int = 0          # steps that applied the re-certified tail of the previous plan
     short_steps: int = 0             # horizon > 1: steps that applied the horizon-1 guard's control (no N-step plan)
+    replans: list[int] = field(default_factory=list)   # the steps at which the loop replanned (``track``'s replan)
     guard_ms: list[float] = field(default_factory=list)   # wall time of every guard.solve call
     records: list[StepRecord] = field(default_factory=list)
     message: str = ""
@@ -203,13 +204,18 @@ def _record(k, x, meas, x_ref, u_cmd, u_applied, box: Box, x_next, sol, guard_ms
 
 def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturbance: str = "uniform",
           max_steps: int = 2000, retries: int = 3, guard=None, progress: Callable | None = None,
-          adversary=None, controls: np.ndarray | None = None, short_guard: bool = True) -> TrackResult:
+          adversary=None, controls: np.ndarray | None = None, short_guard: bool = True,
+          replan: Callable | None = None, stall_steps: int = 50, max_replans: int = 3) -> TrackResult:
     """Run the closed loop from the scenario's start along ``reference`` (waypoints, start excluded).
 
     ``controls``: the reference's own controls (row i leads to waypoint i: ``PlanResult.reference_controls``);
     with a horizon they centre the guard's trust region where there is no previous plan to shift.
     ``short_guard``: with a horizon, a step whose trust regions hold no N-step plan applies the horizon-1 guard's
     certified control (``short_steps``) instead of solving the full N-step MILP (``_guarded_control``).
+    ``replan(x, i) -> PlanResult`` (the i-th replan from the estimate x, the last certified box's centre): called
+    when no waypoint was popped for ``stall_steps`` steps (the goal waypoint included: a car that missed the goal
+    by a hair, a unicycle stopped facing away from it), at most ``max_replans`` times; the loop then tracks the
+    new path (a failed replan keeps the old one).  Safety never depends on it: it only moves the reference.
 
     ``disturbance``: ``uniform`` or ``corners`` (see ``systems.draw_disturbance``), or ``adversarial`` with an
     ``adversary`` object (``rrtguard.adversary``).  ``retries``: re-measurements after the guard finds no
@@ -229,6 +235,8 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
     n_ref = len(waypoints)
     if controls is not None:
         controls = np.asarray(controls, dtype=np.float64).reshape(n_ref, sc.control_box.dim)
+    segments = [(0, np.vstack([np.asarray(sc.start, float)[None], np.asarray(reference, float)]))]
+    last_pop, n_left = 0, len(waypoints)
     x = np.asarray(sc.start, float).copy()
     prior: Box | None = None
     truth = platform.truth   # the simulator's side: true step, collisions, clearance (never the guard's input)
@@ -276,6 +284,8 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
         res.min_clearance = min(res.min_clearance, truth.clearance(x_next))
         prior = box
         platform.pop_waypoints(waypoints, box)
+        if len(waypoints) < n_left:
+            last_pop = k
         x = x_next
         if progress is not None:
             progress(k, len(waypoints))
@@ -285,9 +295,33 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
         if not waypoints:
             # every waypoint popped but the goal itself not yet reached: aim at the goal position
             waypoints.append(platform.goal_waypoint(x_ref[0]))
+        n_left = len(waypoints)
+        if replan is not None and k - last_pop >= stall_steps and len(res.replans) < max_replans:
+            res.replans.append(k + 1)
+            new = _replan(replan, box.center, len(res.replans))
+            last_pop = k
+            if new is not None:
+                waypoints = [np.asarray(w, float) for w in new.reference]
+                n_ref = n_left = len(waypoints)
+                controls = None if controls is None else np.asarray(new.reference_controls, dtype=np.float64)
+                tail = None
+                segments.append((k + 1, np.vstack([box.center[None], np.asarray(new.reference, float)])))
     else:
         res.message = f"step limit {max_steps} reached with {len(waypoints)} waypoints left"
-    if res.records:
-        path = platform.plane_point(np.vstack([np.asarray(sc.start, float)[None], np.asarray(reference, float)]))
-        res.tracking_error = polyline_distance(platform.plane_point(np.array([r.x_next for r in res.records])), path)
+    if res.records:   # each step against the path it was tracking
+        X = platform.plane_point(np.array([r.x_next for r in res.records]))
+        ends = [s0 for s0, _ in segments[1:]] + [len(X)]
+        res.tracking_error = np.concatenate([polyline_distance(X[s0:e], platform.plane_point(path))
+                                             for (s0, path), e in zip(segments, ends) if e > s0])
     return res
+
+
+def _replan(replan: Callable, x_est: np.ndarray, i: int):
+    """``replan(x_est, i)``, or None when it finds no path (the loop keeps its reference)."""
+    from .planning import PlanningError
+
+    try:
+        new = replan(np.asarray(x_est, dtype=np.float64), i)
+    except PlanningError:
+        return None
+    return new if new is not None and len(new.reference) else None

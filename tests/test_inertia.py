@@ -231,3 +231,25 @@ def test_without_an_n_step_plan_in_the_regions_the_step_applies_the_one_step_gua
         else:
             # the full MILP's plans, then their shifted tails re-certified as they are
             assert tr.short_steps == 0 and full_calls and len(full_calls) + tr.fallback_steps == 4
+
+
+def test_a_stalled_run_replans_from_its_estimate_and_arrives():
+    # a reference straight through the first wall: the loop (horizon 10, so it brakes in time) stops at the wall
+    # with no waypoint popped, replans from the last certified box's centre with the real planner after
+    # stall_steps, and arrives; without replan it never does (the test can fail)
+    p = make_platform(load_scenario(DI), horizon=10)
+    bad = np.array([[6.0, 2.0, 0.0, 0.0]])
+    calls = []
+
+    def replan(x, i):
+        calls.append((x.copy(), i))
+        return p.plan(seed=i, start=x, max_nodes=20_000, time_limit=120.0)
+
+    tr = track(p, bad, seed=0, max_steps=1500, replan=replan, stall_steps=40)
+    assert tr.status == RunStatus.REACHED and tr.collisions == 0 and tr.box_escapes == 0
+    assert tr.replans and len(calls) == len(tr.replans) and calls[0][1] == 1
+    x0 = calls[0][0]
+    assert x0[0] < 3.8 and p.scenario.state_box.contains(x0)     # from where it stalled, before the wall
+    assert tr.tracking_error.size == tr.steps
+    stuck = track(p, bad, seed=0, max_steps=300)
+    assert stuck.status != RunStatus.REACHED and not stuck.replans

@@ -244,15 +244,22 @@ class Platform:
         """The settings the planner runs with: this platform's (``overrides`` replace given ones)."""
         return self.planner_settings.resolve(**overrides)
 
-    def plan(self, seed: int = 0, progress=None, **overrides):
-        """The reachability-guided RRT with ``plan_settings(**overrides)``."""
+    def plan(self, seed: int = 0, progress=None, start=None, **overrides):
+        """The reachability-guided RRT with ``plan_settings(**overrides)``, from ``start`` (a state; default the
+        scenario's: the closed loop replans from its estimate, ``tracking.track``)."""
+        import dataclasses
+
         from ..planning.rrt import plan
 
+        scenario = self.scenario
+        if start is not None:
+            scenario = dataclasses.replace(scenario, start=self.scenario.state_box.clip_point(
+                np.asarray(start, dtype=np.float64)))
         settings = self.plan_settings(**overrides)
         filt, C = self.planner_filter() if settings.body else None, self.invariant
         if C is not None:  # tree nodes inside the invariant set: the guard can hold every one of them
             filt = C.contains if filt is None else (lambda x, f=filt: np.asarray(f(x), bool) & C.contains(x))
-        return plan(self.scenario, self.model, settings, seed=seed, progress=progress, state_filter=filt)
+        return plan(scenario, self.model, settings, seed=seed, progress=progress, state_filter=filt)
 
     def plane_point(self, x) -> np.ndarray:
         return np.asarray(x, dtype=np.float64)[..., list(self.plane_dims)]
