@@ -81,7 +81,9 @@ def test_first_tier_never_worse_than_the_hint(seed, N, hidden, n_obs, delta):
     hint = np.clip(full.controls + rng.normal(0, 0.1, full.controls.shape), -1, 1)
     g = make_guard(p, horizon=N)
     decided, lp, fixed, _, _, Hc = _tiers(g, p, hint, delta)
-    certs = g._certify(g._measure(p["y"], p["eps_y"], None, "test"), Hc)
+    # the interval chain's certificate: the boxes the phase LP's restriction is about (the symbolic chain's,
+    # which the certificate falls back on, can certify a hint no interval tier holds)
+    certs = g._certify(g._measure(p["y"], p["eps_y"], None, "test"), Hc, symbolic=False)
     m = g.solver_margin
     inner = Box(p["X"].lower + 2 * m, p["X"].upper - 2 * m)
     if not (len(certs) == N and all(c.ok and c.min_separation > 2 * m and inner.contains_box(c.box) for c in certs)):

@@ -32,11 +32,13 @@ import numpy as np
 from ..boxes import Box, as_vector
 from ..measurement import MeasuredSet
 from ..model import ReluMLP
+from ..symbolic import symbolic_boxes
 
 __all__ = ["certify_chain", "Certificate", "certify", "certify_arrays", "certify_box", "certify_horizon",
            "certify_measured", "stack_obstacles"]
 
 DEFAULT_MARGIN = 1e-9
+_SAME = 1e-9  # relative: a symbolic bound tighter by less than this is taken as the interval bound's equal
 
 
 @dataclass(frozen=True)
@@ -88,9 +90,11 @@ def certify_arrays(model, state_box, control_box, ex, eu, obs_lo, obs_hi, yv, ey
                             MeasuredSet(yv, ey, state_box, prior, where="certify"), [uv], margin)[0]
 
 
-def certify_box(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_x, uv, margin) -> Certificate:
+def certify_box(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_x, uv, margin,
+                within=None) -> Certificate:
     """The certificate for the state box [lo_x, hi_x] (the measured box, or a predicted box of the horizon)
-    at control ``uv`` (clipped into U first): Props. 1-3 in float64, rounded outward."""
+    at control ``uv`` (clipped into U first): Props. 1-3 in float64, rounded outward.  ``within``: another
+    certified enclosure (lo, hi) of the same next state (the symbolic chain's), intersected in."""
     uv = control_box.clip_point(uv)  # a solver may return u~ a hair outside U
     lo_u = np.maximum(control_box.lower, np.nextafter(uv - eu, -np.inf))
     hi_u = np.minimum(control_box.upper, np.nextafter(uv + eu, np.inf))
@@ -98,6 +102,13 @@ def certify_box(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_
                                            outward=True).output
     lo = np.nextafter(out_lo - ex, -np.inf)  # eq. mip_actual_reachable, rounded outward (as Box.grow)
     hi = np.nextafter(out_hi + ex, np.inf)
+    if within is not None and np.isfinite(within[0]).all() and np.isfinite(within[1]).all():
+        # either bound is valid per coordinate; the other's only where it is tighter by more than rounding
+        # noise, so a box the interval chain gets right (an affine net) stays bit for bit the same
+        tol = _SAME * (1.0 + np.abs(lo) + np.abs(hi))
+        lo = np.where(within[0] > lo + tol, within[0], lo)
+        hi = np.where(within[1] < hi - tol, within[1], hi)
+        hi = np.maximum(lo, hi)  # both contain the (nonempty) reachable set: only rounding slack can cross
     if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
         return Certificate(False, None, "the propagated box overflowed", float("nan"))
     box = Box(lo, hi)
@@ -121,7 +132,7 @@ def certify_horizon(model, state_box, control_box, ex, eu, obs_lo, obs_hi, yv, e
 
 
 def certify_measured(model, state_box, control_box, ex, eu, obs_lo, obs_hi, meas: MeasuredSet, controls,
-                     margin) -> list:
+                     margin, symbolic: bool = True) -> list:
     """Certificates of the predicted boxes B_1..B_N: B_1 from the input set ``meas`` (the measured box cap X
     cap prior, eq. mip_input_x) at controls[0], B_{i+1} recomputed from the certified B_i at controls[i].
     Stops at the first failure (the last certificate of the list is then the failing one); an empty input
@@ -129,18 +140,43 @@ def certify_measured(model, state_box, control_box, ex, eu, obs_lo, obs_hi, meas
     if meas.empty:
         return [Certificate(False, None, meas.reason, float("nan"))]
     return certify_chain(model, state_box, control_box, ex, eu, obs_lo, obs_hi, meas.lower, meas.upper, controls,
-                         margin)
+                         margin, symbolic)
 
 
-def certify_chain(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_x, controls, margin) -> list:
+def certify_chain(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_x, controls, margin,
+                  symbolic: bool = True) -> list:
     """Certificates of the boxes reached from the state box [lo_x, hi_x] under ``controls`` one after the
-    other (each from the previous certified box); stops at the first failure."""
-    certs = [certify_box(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_x, controls[0], margin)]
-    for u in controls[1:]:
+    other (each from the previous certified box); stops at the first failure.
+
+    With more than one control, box i is the interval image of box i - 1 intersected with the symbolic
+    chain's box i at these controls (``rrtguard.symbolic.symbolic_boxes``: one-shot propagation of the
+    unrolled horizon that keeps x_0's, every w_u's and every w_x's symbol, so it does not blow up along the
+    chain).  Sound: both are enclosures of the same exact real reachable set -- the interval image by
+    Props. 1-3 rounded outward (``interval_affine(outward=True)``), the symbolic box because every form
+    carries Higham's gamma bound of its float rounding and every relaxation is valid over pre-bounds that
+    are themselves rounded outward -- so their intersection is one, and the next interval image starts from
+    an enclosure.  It can only shrink every box, so a plan the interval chain certifies still passes; it is
+    computed only for a plan the interval chain rejects, so every plan that chain passes keeps its boxes
+    (and the objective measured on them) bit for bit, at no extra cost.  ``symbolic=False``: the interval
+    chain alone."""
+    certs = _chain(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_x, controls, margin, None)
+    if symbolic and len(controls) > 1 and not certs[-1].ok:
+        U = control_box.clip_point(np.atleast_2d(np.asarray(controls, np.float64)))
+        within = symbolic_boxes(model, lo_x, hi_x, U, control_box.lower, control_box.upper, eu, ex)
+        certs = _chain(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_x, controls, margin, within)
+    return certs
+
+
+def _chain(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_x, controls, margin, within) -> list:
+    within = [None] * len(controls) if within is None else within
+    certs = [certify_box(model, state_box, control_box, ex, eu, obs_lo, obs_hi, lo_x, hi_x, controls[0], margin,
+                         within[0])]
+    for u, w in zip(controls[1:], within[1:], strict=True):
         if not certs[-1].ok:
             break
         b = certs[-1].box
-        certs.append(certify_box(model, state_box, control_box, ex, eu, obs_lo, obs_hi, b.lower, b.upper, u, margin))
+        certs.append(certify_box(model, state_box, control_box, ex, eu, obs_lo, obs_hi, b.lower, b.upper, u, margin,
+                                 w))
     return certs
 
 

@@ -29,6 +29,7 @@ from ..boxes import Box, as_vector, check_eps_x
 from ..limits import check_horizon
 from ..measurement import MeasuredSet
 from ..model import ReluMLP
+from ..symbolic import symbolic_chain
 from .certificate import certify_measured, stack_obstacles
 from .formulation import ENCODINGS, MilpSpec, StageData, StepData, assemble
 from .layout_cache import LayoutCache
@@ -36,6 +37,7 @@ from .phase_lp import PhaseLpSolver, phase_lp
 from .reach import Reach
 from .result import GuardResult, GuardStatus, describe_exception
 from .solver import TOL
+from .symbolic_lp import symbolic_lp
 from .trust import control_regions, fix_to_hint, hint_point, plan_hint, restrict_controls
 from .vertex import VertexSolver
 
@@ -48,6 +50,11 @@ _NO_CAND = np.zeros(0, dtype=np.int64)
 #: seconds per HiGHS call unless the caller says otherwise (``time_limit=None``: no limit).  The guard runs in a
 #: control loop: an answer after 10 s is no answer, and one solve of a 4-512-512-2 net took 95 s without it
 DEFAULT_TIME_LIMIT = 10.0
+#: the symbolic LP's regions, as fractions of the trust region (``_run_symbolic_lp``)
+SYMBOLIC_SHRINK = (1.0, 0.25, 0.0625)
+#: the symbolic LP runs when the hint's last interval box is this many times wider than its symbolic box in some
+#: dimension (the interval chain blows up; the pendulum 3-16-16-2: 100x at N = 5, the shipped car ~1x)
+SYMBOLIC_GAIN = 2.0
 
 
 def _check_options(model, state_box, control_box, encoding, backend, time_limit, u_splits, horizon) -> None:
@@ -144,6 +151,8 @@ class SafetyGuard:
         #: with a trust region, first the LP with every binary fixed as at the hint (``trust.fix_to_hint``)
         self.trust_lp = True
         self._phase_solver = None
+        #: at N > 1, when the phase LP gives no certified plan: the LP on the symbolic chain's boxes (``symbolic_lp``)
+        self.symbolic_lp = True
         self._make_backend(self.n_slots)
         # horizon 1, one or two controls: the exact vertex enumeration first, the MILP when it does not apply
         self._vertex = (VertexSolver(model, control_box.lower, control_box.upper, self.eps_u, self.eps_x)
@@ -347,6 +356,10 @@ class SafetyGuard:
             regions = control_regions(self.control_box, self.eps_u, H, d)
             if self.trust_lp:  # the LP of the hint's phases and faces first (``phase_lp``, ``trust.fix_to_hint``)
                 decided, r = self._run_phase_lp(t0, meas, x_refs, H, regions)
+                if self.symbolic_lp and self.horizon > 1 and (r is None or not r.ok):
+                    rs = self._run_symbolic_lp(t0, meas, x_refs, H, d)
+                    if rs is not None:
+                        return rs
                 if not decided:  # an obstacle the plan does not decide: the MILP with the other binaries fixed
                     r = self._run(t0, meas, x_refs, None, H, regions, fix=True)
                 if r.ok:
@@ -387,6 +400,47 @@ class SafetyGuard:
         cols = {"u": np.arange(nv).reshape(self.horizon, self.n_u), "x_lo": nv + np.arange(nx)[None],
                 "x_hi": nv + nx + np.arange(nx)[None]}
         return True, self._certified(t0, z, types.SimpleNamespace(cols=cols), out, meas, x_refs, None, 0, n_obs)
+
+    def _run_symbolic_lp(self, t0, meas: MeasuredSet, x_refs, hint, d) -> GuardResult | None:
+        """The symbolic LP (``symbolic_lp``) on the trust region of half-width ``d`` around the hint, then on
+        regions 4 and 16 times smaller (its boxes are relaxations over the region: a smaller region gives
+        tighter ones, down to the fixed-control boxes of the certificate); the first certified plan, or None."""
+        if meas.empty:
+            return None
+        U = self.control_box
+        Hc = U.clip_point(hint)
+        ib = hint_point(self.model, meas.lower, meas.upper, Hc, U.lower, U.upper, self.eps_u, self.eps_x)[-1]
+        sb = symbolic_chain(self.model, meas.lower, meas.upper, U.lower, U.upper, self.eps_u, self.eps_x, Hc, Hc,
+                            variable=False).box[-1]
+        # only where the interval chain blows up: elsewhere the interval tiers (no relaxation over the region,
+        # objectives comparable with the full MILP's) keep the step
+        if not np.any(ib[2] - ib[1] > SYMBOLIC_GAIN * (sb[1] - sb[0])):
+            return None
+        refs = self.state_box.clip_point(x_refs)
+        if self._phase_solver is None:
+            self._phase_solver = PhaseLpSolver(_TOL, self.time_limit)
+        nx = self.n_x
+        for k, shrink in enumerate(SYMBOLIC_SHRINK):
+            lo, hi, _, _ = control_regions(U, self.eps_u, hint, d * shrink)
+            lp = symbolic_lp(self.model, meas.lower, meas.upper, lo, hi, U.lower, U.upper, self.eps_u, self.eps_x,
+                             self._xs_lo, self._xs_hi, self._og_lo, self._og_hi, refs, self.weights,
+                             np.clip(hint, lo, hi))
+            if lp is None:
+                continue
+            out = self._phase_solver.solve(lp)
+            if out.status != "optimal" or not np.all(np.isfinite(out.z)):
+                continue
+            nv = lp.n_v
+            v = out.z[:nv]
+            (m_lo, c_lo), (m_hi, c_hi) = lp.box0
+            z = np.concatenate([v, m_lo @ v + c_lo, m_hi @ v + c_hi])  # u, then B_1's endpoints (the LP's box)
+            cols = {"u": np.arange(nv).reshape(self.horizon, self.n_u), "x_lo": nv + np.arange(nx)[None],
+                    "x_hi": nv + nx + np.arange(nx)[None]}
+            r = self._certified(t0, z, types.SimpleNamespace(cols=cols), out, meas, x_refs, None, 0, 0)
+            if r.ok:
+                what = "the trust region" if k == 0 else f"{shrink:g} of the trust region"
+                return dataclasses.replace(r, message=f"optimal for the symbolic LP in {what} around the hint")
+        return None
 
     def filter(self, y, eps_y, u_nominal, prior: Box | None = None) -> GuardResult:
         """The certified control whose first entry u_k is closest to ``u_nominal`` (weighted l1, weights
@@ -451,10 +505,11 @@ class SafetyGuard:
                            overhead_ms=total, certificate=certs[0], controls=U, pred_boxes=boxes,
                            message="re-certified given controls")
 
-    def _certify(self, meas: MeasuredSet, controls) -> list:
-        """The certificates of B_1..B_N from the input set at ``controls`` (``certificate.certify_measured``)."""
+    def _certify(self, meas: MeasuredSet, controls, symbolic: bool = True) -> list:
+        """The certificates of B_1..B_N from the input set at ``controls`` (``certificate.certify_measured``;
+        ``symbolic=False``: the interval chain alone)."""
         return certify_measured(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u, self.obs_lo,
-                                self.obs_hi, meas, controls, self.cert_margin)
+                                self.obs_hi, meas, controls, self.cert_margin, symbolic=symbolic)
 
     def _solver_for(self, filtering: bool):
         if filtering and self._filter_backend is None:
