@@ -168,9 +168,10 @@ def symbolic_chain(model: ReluMLP, a0x, b0x, u_lo, u_hi, eps_u, eps_x, ctrl_lo, 
     a0x, b0x = np.asarray(a0x, float), np.asarray(b0x, float)
     ctrl_lo, ctrl_hi = np.atleast_2d(np.asarray(ctrl_lo, float)), np.atleast_2d(np.asarray(ctrl_hi, float))
     u_lo, u_hi = np.asarray(u_lo, float), np.asarray(u_hi, float)
-    eps_u, eps_x = np.asarray(eps_u, float), np.asarray(eps_x, float)
     N, n_u = ctrl_lo.shape
     n_x = a0x.size
+    eps_u = np.broadcast_to(np.asarray(eps_u, float), (n_u,))
+    eps_x = np.broadcast_to(np.asarray(eps_x, float), (n_x,))
     n_v = N * n_u if variable else 0
     # symbol layout: v, x_0, then per stage (w_u^i, w_x^i)
     s_lo = [ctrl_lo.reshape(-1)] if variable else []

@@ -51,7 +51,7 @@ _NO_CAND = np.zeros(0, dtype=np.int64)
 #: control loop: an answer after 10 s is no answer, and one solve of a 4-512-512-2 net took 95 s without it
 DEFAULT_TIME_LIMIT = 10.0
 #: the symbolic LP's regions, as fractions of the trust region (``_run_symbolic_lp``)
-SYMBOLIC_SHRINK = (1.0, 0.25, 0.0625)
+SYMBOLIC_SHRINK = (1.0, 0.25, 0.0625, 0.015625)
 #: the symbolic LP runs when the hint's last interval box is this many times wider than its symbolic box in some
 #: dimension (the interval chain blows up; the pendulum 3-16-16-2: 100x at N = 5, the shipped car ~1x)
 SYMBOLIC_GAIN = 2.0
@@ -403,7 +403,7 @@ class SafetyGuard:
 
     def _run_symbolic_lp(self, t0, meas: MeasuredSet, x_refs, hint, d) -> GuardResult | None:
         """The symbolic LP (``symbolic_lp``) on the trust region of half-width ``d`` around the hint, then on
-        regions 4 and 16 times smaller (its boxes are relaxations over the region: a smaller region gives
+        regions 4, 16 and 64 times smaller (its boxes are relaxations over the region: a smaller region gives
         tighter ones, down to the fixed-control boxes of the certificate); the first certified plan, or None."""
         if meas.empty:
             return None

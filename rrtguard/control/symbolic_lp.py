@@ -8,9 +8,10 @@ lambda_i >= |B_lo - r_i|, |B_hi - r_i| per dimension, weighted), with the rows
 
 * B_i(v) inside X shrunk by the solver margin (not intersected with the interval reach boxes R_i: those
   are what blows up);
-* each obstacle (grown by the margin) that meets the chain's box over the region, passed on the face that
-  separates the hint's symbolic box from it the most (as ``phase_lp``); an obstacle the hint's box meets
-  leaves the face undecided and the tier declines (None).
+* each obstacle (grown by the margin) that meets the hull of these boxes over the region, passed on the face that
+  separates the hint's symbolic box from it the most (as ``phase_lp``); where the hint's box meets the
+  obstacle, the face it overlaps least (``decide``; unlike ``phase_lp``, which leaves that obstacle to a
+  MILP, there is no symbolic MILP behind this tier).
 
 It is a *restriction* of the guard's problem twice over: the faces are fixed, and the boxes are relaxations
 over the whole region (a control whose fixed-control box is safe can be cut off when the region's
@@ -30,8 +31,11 @@ __all__ = ["symbolic_lp"]
 
 
 def symbolic_lp(model, a0x, b0x, ctrl_lo, ctrl_hi, u_lo, u_hi, eps_u, eps_x, xs_lo, xs_hi, og_lo, og_hi, x_refs,
-                weights, hint) -> PhaseLp | None:
-    """The LP of the module docstring, or None when the hint does not decide an obstacle's face.
+                weights, hint, decide: bool = True) -> PhaseLp | None:
+    """The LP of the module docstring, or None when the hint does not decide an obstacle's face and
+    ``decide`` is False.  With ``decide`` (the guard's use) an obstacle the hint's box meets is passed on the
+    face it overlaps least: still a restriction (every feasible box passes it there), but one that no longer
+    holds the hint -- the way a cold step whose hint runs into an obstacle can still get a plan.
 
     ``ctrl_lo``, ``ctrl_hi``: the trust region per stage; ``xs_lo``, ``xs_hi``: X shrunk by the solver margin;
     ``og_lo``, ``og_hi``: every obstacle grown by it; ``x_refs``: the references clipped into X; ``hint``:
@@ -41,19 +45,23 @@ def symbolic_lp(model, a0x, b0x, ctrl_lo, ctrl_hi, u_lo, u_hi, eps_u, eps_x, xs_
     nv = N * n_u
     ch = symbolic_chain(model, a0x, b0x, u_lo, u_hi, eps_u, eps_x, ctrl_lo, ctrl_hi, variable=True)
     vh = hint.reshape(-1)
+    r_lo, r_hi = ctrl_lo.reshape(-1), ctrl_hi.reshape(-1)
     rows_A, rows_b = [], []
     for i in range(N):
         (Ml, cl), (Mh, ch_) = ch.lo[i], ch.hi[i]
         rows_A += [-Ml, Mh]
         rows_b += [cl - xs_lo, xs_hi - ch_]                     # B_i inside X shrunk
-        b_lo, b_hi = ch.box[i]
+        # the hull of the LP's boxes over the region (not the chain's box, which is also cut by the interval
+        # image and can miss an obstacle that an affine box at some v meets)
+        b_lo = np.maximum(Ml, 0) @ r_lo + np.minimum(Ml, 0) @ r_hi + cl
+        b_hi = np.maximum(Mh, 0) @ r_hi + np.minimum(Mh, 0) @ r_lo + ch_
         near = np.flatnonzero(np.all((og_lo <= b_hi) & (og_hi >= b_lo), axis=1))
         if near.size:
             p_lo, p_hi = Ml @ vh + cl, Mh @ vh + ch_             # the hint's symbolic box
             o_l, o_h = og_lo[near], og_hi[near]
             sep = np.hstack([o_l - p_hi, p_lo - o_h])            # (K, 2 n_x): > 0 where that face separates
             best = np.argmax(sep, axis=1)
-            if not np.all(sep[np.arange(best.size), best] > 0):
+            if not decide and not np.all(sep[np.arange(best.size), best] > 0):
                 return None
             for k, f in enumerate(best):
                 d = f % n_x
