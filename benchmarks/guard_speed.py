@@ -260,7 +260,8 @@ def horizon_table(cases, horizons, n_steps, time_limit):
     print(f"horizon N on chained steps (full: HiGHS MIP, exact, {time_limit:g} s limit; trust: bnb backend, trust "
           f"region {LOOP_TRUST} of U around the shifted plan, full MILP when it fails)")
     print("  (trust tiers: the phase LP (control/phase_lp.py), the region's MILP with the hint's binaries fixed, the")
-    print("  region's MILP, the full MILP; lp = steps the phase LP served, fallbk = steps the full MILP served)")
+    print("  region's MILP, the full MILP; lp = steps the phase LP served, fallbk = steps the full MILP served;")
+    print("  where the phase LP fails and the interval boxes blow up, the symbolic LP (control/symbolic_lp.py) first)")
     print(f"{'case':<10} {'N':>3} {'full med':>8} {'p90':>8} {'max':>8} {'bin':>4}  "
           f"{'trust med':>9} {'p90':>8} {'max':>8} {'bin':>4} {'lp':>4} {'fallbk':>6} {'gap med':>9} {'gap max':>9}  "
           f"statuses")
@@ -269,11 +270,11 @@ def horizon_table(cases, horizons, n_steps, time_limit):
         g1 = _guard(case, 1)
         starts = case["steps"][:n_steps]
         for N in horizons:
-            if N > 1 and name in ("pendulum", "deep"):  # boxes blow up: every solve can hit the limit
+            if N > 1 and name in ("pendulum", "deep"):  # the full MILP's interval boxes blow up: it hits the limit
                 starts = case["steps"][:min(n_steps, 3)]
             gf = _guard(case, N, time_limit=time_limit)
             gt = _guard(case, N, backend="bnb", time_limit=time_limit)
-            full, tr, gaps, fb, n_lp, cold = [], [], [], 0, 0, {}
+            full, tr, gaps, fb, n_lp, n_sym, cold = [], [], [], 0, 0, 0, {}
             for y, ey, xr in starts:
                 off = xr - m.step(y, _mid(case))
                 r1 = g1.solve(y, ey, xr)
@@ -291,6 +292,7 @@ def horizon_table(cases, horizons, n_steps, time_limit):
                     t = gt.solve(y2, ey, xr2, hint=shifted_plan(plan.controls), trust=LOOP_TRUST)
                     fb += int(t.ok and "trust region" not in t.message)
                     n_lp += int(t.ok and "LP of the hint" in t.message)
+                    n_sym += int(t.ok and "symbolic LP" in t.message)
                 else:
                     t = gt.solve(y2, ey, xr2)
                 tr.append((t.status, t.solve_ms, t.n_binaries))
@@ -300,6 +302,7 @@ def horizon_table(cases, horizons, n_steps, time_limit):
             ts, tc = _stats(tr)
             gm = f"{np.median(gaps):9.2e} {max(gaps):9.2e}" if gaps else f"{'-':>9} {'-':>9}"
             print(f"{name:<10} {N:>3} {fs}  {ts:>36} {n_lp:>4} {fb:>6} {gm}  full {fc}; trust {tc}"
+                  + (f"; symbolic LP served {n_sym}" if n_sym else "")
                   + (f"; cold step without a plan {cold}" if cold else ""))
             if not any(r[0] == "optimal" for r in full + tr):
                 print(f"{name:<10} longer horizons skipped: nothing solved at N = {N}")
