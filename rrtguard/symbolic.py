@@ -133,15 +133,21 @@ def _linear(W, b, f: _Forms, dom: _Domain) -> _Forms:
     return _Forms(AL, cL, eL, AU, cU, eU)
 
 
-def _relu(f: _Forms, lb, hb, dom: _Domain) -> _Forms:
-    """The ReLU rules of the module docstring, per neuron, from concrete pre-bounds [lb, hb]."""
+def _relax(lb, hb, rigorous):
+    """(active, dead, mixed, lambda, alpha) of the ReLU rules from concrete pre-bounds [lb, hb]."""
     act, dead = lb >= 0, hb <= 0
     mixed = ~act & ~dead
     lam = np.where(mixed, hb / np.where(mixed, hb - lb, 1.0), 1.0)
-    if dom.rig:  # round the chord's slope up: lambda' >= hb / (hb - lb) keeps lambda' (z - lb) >= ReLU(z) on [lb, hb]
+    if rigorous:  # the chord's slope rounded up: lambda' >= h / (h - l) keeps lambda' (z - l) >= ReLU(z) on [l, h]
         lam = np.minimum(1.0, np.nextafter(np.nextafter(np.nextafter(lam, 2), 2), 2) + _TINY)
         lam = np.where(mixed, lam, 1.0)
     alpha = np.where(mixed, (hb > -lb).astype(float), 1.0)
+    return act, dead, mixed, lam, alpha
+
+
+def _relu(f: _Forms, lb, hb, dom: _Domain) -> _Forms:
+    """The ReLU rules of the module docstring, per neuron, from concrete pre-bounds [lb, hb]."""
+    act, dead, mixed, lam, alpha = _relax(lb, hb, dom.rig)
     keep_u = ~dead
     keep_l = ~dead & (alpha > 0)
     AU = np.where(keep_u[:, None], lam[:, None] * f.AU, 0.0)
@@ -157,14 +163,108 @@ def _relu(f: _Forms, lb, hb, dom: _Domain) -> _Forms:
     return _Forms(AL, cL, eL, AU, cU, eU)
 
 
+
+class _Node:
+    """One linear layer of the unrolled chain, z = W in + b; ``stage`` is set for a stage's first layer (its
+    input is [x_i; u_i]), else the input is the ReLU of the node before.  For a hidden node, its ReLU's
+    relaxation (``relax``) once its pre-bounds are known."""
+
+    __slots__ = ("W", "b", "absb", "stage", "Win_mag", "lam_u", "alpha_l", "off", "zmag", "abs_off_l", "ymag")
+
+    def __init__(self, W, b, stage, in_mag):
+        self.W, self.b, self.absb, self.stage = W, b, np.abs(b), stage
+        self.Win_mag = np.abs(W) @ in_mag
+
+    def relax(self, lb, hb, rigorous):
+        act, dead, mixed, lam, alpha = _relax(lb, hb, rigorous)
+        self.lam_u = np.where(dead, 0.0, np.where(mixed, lam, 1.0))      # upper: lambda (z - l), z, 0
+        self.alpha_l = np.where(dead, 0.0, np.where(mixed, alpha, 1.0))  # lower: alpha z, z, 0
+        self.off = np.where(mixed, lam * lb, 0.0)
+        self.zmag = np.maximum(np.abs(lb), np.abs(hb))
+        self.abs_off_l = np.where(mixed, np.abs(lb), 0.0)
+        self.ymag = np.maximum(hb, 0.0)                                 # 0 <= ReLU(z) <= max(h, 0)
+
+
+class _Trace:
+    """The unrolled chain's nodes and per-stage input forms, for back-substitution (DeepPoly's backward
+    pass): an upper bound of C z_t as an affine form in the symbols, through every ReLU relaxation and
+    every earlier stage down to stage ``stop`` + 1, where x's forward forms are substituted.  Rigorous: each
+    step adds Higham's gamma bound of its rounding, on |C| |W| times the concrete magnitudes of the layer's
+    input (its pre-bounds), so the exact real bound is within ``err`` of the computed one."""
+
+    def __init__(self, dom, n_x, n_u, n_v):
+        self.dom, self.n_x, self.n_u, self.n_v = dom, n_x, n_u, n_v
+        self.nodes, self.stages = [], []
+
+    def add_stage(self, x: _Forms, u: _Forms, x_mag_forms, u_mag_forms, wx_prev):
+        self.stages.append((x, u, x_mag_forms, u_mag_forms, wx_prev))
+
+    def upper(self, C, t, stop):
+        dom, rig, n_x = self.dom, self.dom.rig, self.n_x
+        R = C.shape[0]
+        A = np.zeros((R, dom.n))
+        K = np.zeros(R)
+        err = np.zeros(R)
+        k = dom.n + 8
+        while True:
+            nd = self.nodes[t]
+            if rig:
+                aC = np.abs(C)
+                err = _up(err + _gamma(nd.W.shape[1] + 2) * _up(aC @ nd.Win_mag + aC @ nd.absb + np.abs(K), k), k)
+            K = K + C @ nd.b
+            C = C @ nd.W
+            if nd.stage is None:  # the input is ReLU(z_{t-1}): its relaxation by the sign of C
+                p = self.nodes[t - 1]
+                Cp, Cn = np.maximum(C, 0.0), np.minimum(C, 0.0)
+                if rig:
+                    err = _up(err + _gamma(C.shape[1] + 3) * _up((Cp * p.lam_u) @ (p.zmag + p.abs_off_l)
+                                                                  + np.abs(K), k), k)
+                K = K - Cp @ p.off
+                C = Cp * p.lam_u + Cn * p.alpha_l
+                t -= 1
+                continue
+            i = nd.stage
+            x, u, x_mag, u_mag, wx_prev = self.stages[i]
+            Cx, Cu = C[:, :n_x], C[:, n_x:]
+            Cp, Cn = np.maximum(Cu, 0.0), np.minimum(Cu, 0.0)
+            A = A + Cp @ u.AU + Cn @ u.AL
+            K = K + Cp @ u.cU + Cn @ u.cL
+            if rig:
+                err = _up(err + _gamma(self.n_u + 3) * _up(np.abs(Cu) @ u_mag + np.abs(K), k), k)
+            if i <= stop or i == 0:  # x_i's forward forms
+                Cp, Cn = np.maximum(Cx, 0.0), np.minimum(Cx, 0.0)
+                A = A + Cp @ x.AU + Cn @ x.AL
+                K = K + Cp @ x.cU + Cn @ x.cL
+                err = err + Cp @ x.eU - Cn @ x.eL
+                if rig:
+                    err = _up(err + _gamma(n_x + 3) * _up(np.abs(Cx) @ x_mag + np.abs(K), k), k)
+                break
+            A[:, wx_prev:wx_prev + n_x] += Cx   # x_i = z_out(i - 1) + w_x^(i-1)
+            C = Cx
+            t -= 1
+        if rig:  # the few additions into A's entries
+            err = _up(err + _gamma(2 * len(self.stages) + 4) * _up(np.abs(A) @ dom.mag, k), k)
+        return A, K, err
+
+    def bounds(self, t, stop):
+        """Concrete [lower, upper] of z_t by back-substitution; and the two affine forms."""
+        n = self.nodes[t].W.shape[0]
+        eye = np.eye(n)
+        Au, Ku, eu = self.upper(eye, t, stop)
+        Al, Kl, el = self.upper(-eye, t, stop)
+        return (-Al, -Kl, el), (Au, Ku, eu)
+
+
 def symbolic_chain(model: ReluMLP, a0x, b0x, u_lo, u_hi, eps_u, eps_x, ctrl_lo, ctrl_hi, *,
-                   variable: bool, rigorous: bool = False, pre=None) -> SymbolicChain:
+                   variable: bool, rigorous: bool = False, pre=None, depth: int = 0) -> SymbolicChain:
     """The symbolic chain of the module docstring over N = len(ctrl_lo) stages.
 
     ``ctrl_lo``, ``ctrl_hi`` (N, n_u): the controls' region per stage (equal for fixed controls, then
     ``variable`` must be False); ``variable``: keep the controls as symbols (the LP's box endpoints are then
     affine in v); ``pre``: optional extra pre-bounds per stage (a list of [(L, H)] per hidden layer, valid
-    over the region, e.g. the guard's ``StageData.pre``), intersected in."""
+    over the region, e.g. the guard's ``StageData.pre``), intersected in; ``depth``: with depth > 0, every
+    neuron's pre-bounds and every box also by back-substitution through the last ``depth`` stages (``_Trace``;
+    tighter, quadratic in the depth)."""
     a0x, b0x = np.asarray(a0x, float), np.asarray(b0x, float)
     ctrl_lo, ctrl_hi = np.atleast_2d(np.asarray(ctrl_lo, float)), np.atleast_2d(np.asarray(ctrl_hi, float))
     u_lo, u_hi = np.asarray(u_lo, float), np.asarray(u_hi, float)
@@ -191,6 +291,7 @@ def symbolic_chain(model: ReluMLP, a0x, b0x, u_lo, u_hi, eps_u, eps_x, ctrl_lo, 
     x = _Forms(Ax, zx, zx, Ax.copy(), zx, zx)
     blo, bhi = a0x, b0x
     out_lo, out_hi, boxes = [], [], []
+    trace = _Trace(dom, n_x, n_u, n_v) if depth > 0 else None
     for i in range(N):
         wu = n_v + n_x + i * (n_u + n_x)
         wx = wu + n_u
@@ -201,15 +302,30 @@ def symbolic_chain(model: ReluMLP, a0x, b0x, u_lo, u_hi, eps_u, eps_x, ctrl_lo, 
         in_lo = np.maximum(u_lo, np.nextafter(ctrl_lo[i] - eps_u, -np.inf))
         in_hi = np.minimum(u_hi, np.nextafter(ctrl_hi[i] + eps_u, np.inf))
         ib = model.interval_bounds(np.concatenate([blo, in_lo]), np.concatenate([bhi, in_hi]), outward=rigorous)
+        if trace is not None:
+            trace.add_stage(x, u, _form_mag(x, dom), _form_mag(u, dom), wx - n_u - n_x)
+            in_mag = np.concatenate([np.maximum(np.abs(blo), np.abs(bhi)), np.maximum(np.abs(in_lo), np.abs(in_hi))])
         for j, (W, b) in enumerate(model.layers):
             f = _linear(W, b, f, dom)
+            if trace is not None:
+                trace.nodes.append(_Node(W, b, i if j == 0 else None, in_mag))
             if j == len(model.layers) - 1:
                 break
             lb = _meet_lo(dom.lower(f.AL, f.cL, f.eL), ib.pre[j][0])
             hb = _meet_hi(dom.upper(f.AU, f.cU, f.eU), ib.pre[j][1])
             if pre is not None:
                 lb, hb = np.maximum(lb, pre[i][j][0]), np.minimum(hb, pre[i][j][1])
-            f = _relu(f, lb, np.maximum(lb, hb), dom)
+            if trace is not None:
+                bl, bu = trace.bounds(len(trace.nodes) - 1, i - depth)
+                lb, hb = _meet_lo(dom.lower(*bl), lb), _meet_hi(dom.upper(*bu), hb)
+            hb = np.maximum(lb, hb)
+            if trace is not None:
+                trace.nodes[-1].relax(lb, hb, rigorous)
+                in_mag = trace.nodes[-1].ymag
+            f = _relu(f, lb, hb, dom)
+        if trace is not None:  # the output's forms by back-substitution where they are tighter
+            bl, bu = trace.bounds(len(trace.nodes) - 1, i - depth)
+            f = _tighter(f, _Forms(bl[0], bl[1], bl[2], bu[0], bu[1], bu[2]), dom)
         # x_{i+1} = f~ + w_x^i (eq. mip_actual_reachable with the symbol kept)
         f.AL[:, wx:wx + n_x] += np.eye(n_x)
         f.AU[:, wx:wx + n_x] += np.eye(n_x)
@@ -227,6 +343,19 @@ def symbolic_chain(model: ReluMLP, a0x, b0x, u_lo, u_hi, eps_u, eps_x, ctrl_lo, 
         bhi = np.maximum(blo, bhi)  # an empty box can only come from rounding slack: keep it a point
         boxes.append((blo, bhi))
     return SymbolicChain(lo=out_lo, hi=out_hi, box=boxes)
+
+
+def _form_mag(f: _Forms, dom: _Domain):
+    """A bound of |form(s)| (without its error) over the domain, for either form."""
+    return np.maximum(dom.mag_of(f.AL, f.cL, 0.0), dom.mag_of(f.AU, f.cU, 0.0))
+
+
+def _tighter(a: _Forms, b: _Forms, dom: _Domain) -> _Forms:
+    """Per row, the lower form with the larger minimum and the upper form with the smaller maximum (both valid)."""
+    kl = dom.lower(b.AL, b.cL, b.eL) > dom.lower(a.AL, a.cL, a.eL)
+    ku = dom.upper(b.AU, b.cU, b.eU) < dom.upper(a.AU, a.cU, a.eU)
+    return _Forms(np.where(kl[:, None], b.AL, a.AL), np.where(kl, b.cL, a.cL), np.where(kl, b.eL, a.eL),
+                  np.where(ku[:, None], b.AU, a.AU), np.where(ku, b.cU, a.cU), np.where(ku, b.eU, a.eU))
 
 
 def _control_forms(i, c_lo, c_hi, u_lo, u_hi, eps_u, n_s, n_v, wu, variable, rigorous) -> _Forms:
@@ -260,9 +389,10 @@ def _control_forms(i, c_lo, c_hi, u_lo, u_hi, eps_u, n_s, n_v, wu, variable, rig
     return _Forms(AL, cL, z, AU, cU, z)
 
 
-def symbolic_boxes(model: ReluMLP, a0x, b0x, controls, u_lo, u_hi, eps_u, eps_x) -> list:
+def symbolic_boxes(model: ReluMLP, a0x, b0x, controls, u_lo, u_hi, eps_u, eps_x, depth: int = 1) -> list:
     """The certified boxes (lo, hi) of x_1..x_N at fixed ``controls`` (rounded outward: each contains the
     exact real-number reachable set), intersected with the interval chain's (``symbolic_chain``)."""
     U = np.atleast_2d(np.asarray(controls, float))
-    return symbolic_chain(model, a0x, b0x, u_lo, u_hi, eps_u, eps_x, U, U, variable=False, rigorous=True).box
+    return symbolic_chain(model, a0x, b0x, u_lo, u_hi, eps_u, eps_x, U, U, variable=False, rigorous=True,
+                          depth=depth).box
 

@@ -71,27 +71,29 @@ def _interval_chain(model, a0x, b0x, controls, eps_u, eps_x):
 
 @settings(max_examples=60, **SETTINGS)
 @given(seed=st.integers(0, 10**6), hidden=st.sampled_from([(4,), (4, 3)]), n_u=st.sampled_from([1, 2]),
-       N=st.integers(1, 4))
-def test_sampled_trajectories_stay_in_the_fixed_control_boxes(seed, hidden, n_u, N):
-    """Controls fixed, rounded outward: every sampled trajectory stays in every stage's symbolic box."""
+       N=st.integers(1, 4), depth=st.sampled_from([0, 1, 3]))
+def test_sampled_trajectories_stay_in_the_fixed_control_boxes(seed, hidden, n_u, N, depth):
+    """Controls fixed, rounded outward: every sampled trajectory stays in every stage's symbolic box (forward
+    forms alone, or with back-substitution through 1 or 3 stages)."""
     rng, model, a0x, b0x, eps_u, eps_x = _problem(seed, hidden, n_u)
     controls = _controls(rng, N, n_u, eps_u)
-    boxes = symbolic_boxes(model, a0x, b0x, controls, np.full(n_u, U_LO), np.full(n_u, U_HI), eps_u, eps_x)
+    boxes = symbolic_boxes(model, a0x, b0x, controls, np.full(n_u, U_LO), np.full(n_u, U_HI), eps_u, eps_x,
+                           depth=depth)
     for x, (lo, hi) in zip(_trajectories(rng, model, a0x, b0x, controls, eps_u, eps_x), boxes, strict=True):
         assert np.all(x >= lo) and np.all(x <= hi)
 
 
 @settings(max_examples=60, **SETTINGS)
 @given(seed=st.integers(0, 10**6), hidden=st.sampled_from([(4,), (4, 3)]), n_u=st.sampled_from([1, 2]),
-       N=st.integers(1, 4), delta=st.sampled_from([0.01, 0.1, 0.5]))
-def test_lp_forms_hold_at_every_control_of_the_region(seed, hidden, n_u, N, delta):
+       N=st.integers(1, 4), delta=st.sampled_from([0.01, 0.1, 0.5]), depth=st.sampled_from([0, 1, 3]))
+def test_lp_forms_hold_at_every_control_of_the_region(seed, hidden, n_u, N, delta, depth):
     """Controls as symbols over a region: at any v of the region the affine boxes [M_lo v + c_lo,
     M_hi v + c_hi] hold every sampled trajectory, and lie inside the chain's box over the region."""
     rng, model, a0x, b0x, eps_u, eps_x = _problem(seed, hidden, n_u)
     centre = _controls(rng, N, n_u, eps_u)
     lo_r, hi_r = np.maximum(U_LO, centre - delta), np.minimum(U_HI, centre + delta)
     ch = symbolic_chain(model, a0x, b0x, np.full(n_u, U_LO), np.full(n_u, U_HI), eps_u, eps_x, lo_r, hi_r,
-                        variable=True)
+                        variable=True, depth=depth)
     for _ in range(4):
         v = rng.uniform(lo_r, hi_r)
         v = np.where(rng.random(v.shape) < 0.3, np.where(rng.random(v.shape) < 0.5, lo_r, hi_r), v)
@@ -121,7 +123,7 @@ def test_never_wider_than_the_interval_chain_on_an_affine_net(seed, N):
     b0x = a0x + rng.uniform(0, 0.2, 2)
     eps_u, eps_x = rng.uniform(0, 0.05, 2), rng.uniform(0, 0.05, 2)
     controls = rng.uniform(-0.5, 0.5, (N, 2))
-    sym = symbolic_boxes(model, a0x, b0x, controls, np.full(2, U_LO), np.full(2, U_HI), eps_u, eps_x)
+    sym = symbolic_boxes(model, a0x, b0x, controls, np.full(2, U_LO), np.full(2, U_HI), eps_u, eps_x, depth=0)
     for (sl, sh), (il, ih) in zip(sym, _interval_chain(model, a0x, b0x, controls, eps_u, eps_x), strict=True):
         assert np.all(sh - sl <= ih - il + 1e-9)
 
@@ -162,8 +164,8 @@ def _exact_extremes(W1, b1, W2, b2, x0, eps_u, eps_x, controls):
 
 
 @settings(max_examples=15, **SETTINGS)
-@given(seed=st.integers(0, 10**6), N=st.sampled_from([1, 2]))
-def test_rounded_boxes_contain_the_exact_image(seed, N):
+@given(seed=st.integers(0, 10**6), N=st.sampled_from([1, 2]), depth=st.sampled_from([0, 1, 2]))
+def test_rounded_boxes_contain_the_exact_image(seed, N, depth):
     """On a tiny net that is affine on the domain (weights like 0.1 that floats do not hold exactly), the
     rounded-outward symbolic box contains the exact reachable set (Fractions over every noise corner), and
     is tight to rounding."""
@@ -177,7 +179,7 @@ def test_rounded_boxes_contain_the_exact_image(seed, N):
     eps_u, eps_x = 0.1, 0.01
     controls = np.full((N, 1), 0.3)
     boxes = symbolic_boxes(model, a0x, b0x, controls, np.array([-1.0]), np.array([1.0]), np.array([eps_u]),
-                           np.full(2, eps_x))
+                           np.full(2, eps_x), depth=depth)
     corners = [np.array([a, b]) for a in (a0x[0], b0x[0]) for b in (a0x[1], b0x[1])]
     ex_lo, ex_hi = _exact_extremes(W1, b1, W2, b2, corners, eps_u, eps_x, controls)
     lo, hi = boxes[-1]
