@@ -205,20 +205,20 @@ class _Trace:
         A = np.zeros((R, dom.n))
         K = np.zeros(R)
         err = np.zeros(R)
-        k = dom.n + 8
+        steps = 0
         while True:
+            steps += 1
             nd = self.nodes[t]
             if rig:
                 aC = np.abs(C)
-                err = _up(err + _gamma(nd.W.shape[1] + 2) * _up(aC @ nd.Win_mag + aC @ nd.absb + np.abs(K), k), k)
+                err = err + _gamma(nd.W.shape[1] + 2) * (aC @ nd.Win_mag + aC @ nd.absb + np.abs(K))
             K = K + C @ nd.b
             C = C @ nd.W
             if nd.stage is None:  # the input is ReLU(z_{t-1}): its relaxation by the sign of C
                 p = self.nodes[t - 1]
                 Cp, Cn = np.maximum(C, 0.0), np.minimum(C, 0.0)
                 if rig:
-                    err = _up(err + _gamma(C.shape[1] + 3) * _up((Cp * p.lam_u) @ (p.zmag + p.abs_off_l)
-                                                                  + np.abs(K), k), k)
+                    err = err + _gamma(C.shape[1] + 3) * ((Cp * p.lam_u) @ (p.zmag + p.abs_off_l) + np.abs(K))
                 K = K - Cp @ p.off
                 C = Cp * p.lam_u + Cn * p.alpha_l
                 t -= 1
@@ -230,29 +230,30 @@ class _Trace:
             A = A + Cp @ u.AU + Cn @ u.AL
             K = K + Cp @ u.cU + Cn @ u.cL
             if rig:
-                err = _up(err + _gamma(self.n_u + 3) * _up(np.abs(Cu) @ u_mag + np.abs(K), k), k)
+                err = err + _gamma(self.n_u + 3) * (np.abs(Cu) @ u_mag + np.abs(K))
             if i <= stop or i == 0:  # x_i's forward forms
                 Cp, Cn = np.maximum(Cx, 0.0), np.minimum(Cx, 0.0)
                 A = A + Cp @ x.AU + Cn @ x.AL
                 K = K + Cp @ x.cU + Cn @ x.cL
                 err = err + Cp @ x.eU - Cn @ x.eL
                 if rig:
-                    err = _up(err + _gamma(n_x + 3) * _up(np.abs(Cx) @ x_mag + np.abs(K), k), k)
+                    err = err + _gamma(n_x + 3) * (np.abs(Cx) @ x_mag + np.abs(K))
                 break
             A[:, wx_prev:wx_prev + n_x] += Cx   # x_i = z_out(i - 1) + w_x^(i-1)
             C = Cx
             t -= 1
-        if rig:  # the few additions into A's entries
-            err = _up(err + _gamma(2 * len(self.stages) + 4) * _up(np.abs(A) @ dom.mag, k), k)
+        if rig:  # the few additions into A's entries; then the float evaluation of this whole nonnegative sum
+            # (every term a product of nonnegative floats, a few dozen roundings on any path) rounded up
+            err = err + _gamma(2 * len(self.stages) + 4) * (np.abs(A) @ dom.mag)
+            err = _up(err, (steps + 2) * (dom.n + max(nd.W.shape[1] for nd in self.nodes) + 8))
         return A, K, err
 
     def bounds(self, t, stop):
         """Concrete [lower, upper] of z_t by back-substitution; and the two affine forms."""
         n = self.nodes[t].W.shape[0]
         eye = np.eye(n)
-        Au, Ku, eu = self.upper(eye, t, stop)
-        Al, Kl, el = self.upper(-eye, t, stop)
-        return (-Al, -Kl, el), (Au, Ku, eu)
+        A, K, e = self.upper(np.vstack([eye, -eye]), t, stop)  # both in one pass: rows n.. bound -z from above
+        return (-A[n:], -K[n:], e[n:]), (A[:n], K[:n], e[:n])
 
 
 def symbolic_chain(model: ReluMLP, a0x, b0x, u_lo, u_hi, eps_u, eps_x, ctrl_lo, ctrl_hi, *,
@@ -306,26 +307,28 @@ def symbolic_chain(model: ReluMLP, a0x, b0x, u_lo, u_hi, eps_u, eps_x, ctrl_lo, 
             trace.add_stage(x, u, _form_mag(x, dom), _form_mag(u, dom), wx - n_u - n_x)
             in_mag = np.concatenate([np.maximum(np.abs(blo), np.abs(bhi)), np.maximum(np.abs(in_lo), np.abs(in_hi))])
         for j, (W, b) in enumerate(model.layers):
-            f = _linear(W, b, f, dom)
-            if trace is not None:
+            last = j == len(model.layers) - 1
+            if trace is None:
+                f = _linear(W, b, f, dom)
+                if last:
+                    break
+                lb = _meet_lo(dom.lower(f.AL, f.cL, f.eL), ib.pre[j][0])
+                hb = _meet_hi(dom.upper(f.AU, f.cU, f.eU), ib.pre[j][1])
+            else:  # back-substitution instead of the forward forms (never looser on a layer's own bounds)
                 trace.nodes.append(_Node(W, b, i if j == 0 else None, in_mag))
-            if j == len(model.layers) - 1:
-                break
-            lb = _meet_lo(dom.lower(f.AL, f.cL, f.eL), ib.pre[j][0])
-            hb = _meet_hi(dom.upper(f.AU, f.cU, f.eU), ib.pre[j][1])
+                bl, bu = trace.bounds(len(trace.nodes) - 1, i - depth)
+                if last:
+                    f = _Forms(bl[0], bl[1], bl[2], bu[0], bu[1], bu[2])
+                    break
+                lb, hb = _meet_lo(dom.lower(*bl), ib.pre[j][0]), _meet_hi(dom.upper(*bu), ib.pre[j][1])
             if pre is not None:
                 lb, hb = np.maximum(lb, pre[i][j][0]), np.minimum(hb, pre[i][j][1])
-            if trace is not None:
-                bl, bu = trace.bounds(len(trace.nodes) - 1, i - depth)
-                lb, hb = _meet_lo(dom.lower(*bl), lb), _meet_hi(dom.upper(*bu), hb)
             hb = np.maximum(lb, hb)
-            if trace is not None:
+            if trace is None:
+                f = _relu(f, lb, hb, dom)
+            else:
                 trace.nodes[-1].relax(lb, hb, rigorous)
                 in_mag = trace.nodes[-1].ymag
-            f = _relu(f, lb, hb, dom)
-        if trace is not None:  # the output's forms by back-substitution where they are tighter
-            bl, bu = trace.bounds(len(trace.nodes) - 1, i - depth)
-            f = _tighter(f, _Forms(bl[0], bl[1], bl[2], bu[0], bu[1], bu[2]), dom)
         # x_{i+1} = f~ + w_x^i (eq. mip_actual_reachable with the symbol kept)
         f.AL[:, wx:wx + n_x] += np.eye(n_x)
         f.AU[:, wx:wx + n_x] += np.eye(n_x)
@@ -348,14 +351,6 @@ def symbolic_chain(model: ReluMLP, a0x, b0x, u_lo, u_hi, eps_u, eps_x, ctrl_lo, 
 def _form_mag(f: _Forms, dom: _Domain):
     """A bound of |form(s)| (without its error) over the domain, for either form."""
     return np.maximum(dom.mag_of(f.AL, f.cL, 0.0), dom.mag_of(f.AU, f.cU, 0.0))
-
-
-def _tighter(a: _Forms, b: _Forms, dom: _Domain) -> _Forms:
-    """Per row, the lower form with the larger minimum and the upper form with the smaller maximum (both valid)."""
-    kl = dom.lower(b.AL, b.cL, b.eL) > dom.lower(a.AL, a.cL, a.eL)
-    ku = dom.upper(b.AU, b.cU, b.eU) < dom.upper(a.AU, a.cU, a.eU)
-    return _Forms(np.where(kl[:, None], b.AL, a.AL), np.where(kl, b.cL, a.cL), np.where(kl, b.eL, a.eL),
-                  np.where(ku[:, None], b.AU, a.AU), np.where(ku, b.cU, a.cU), np.where(ku, b.eU, a.eU))
 
 
 def _control_forms(i, c_lo, c_hi, u_lo, u_hi, eps_u, n_s, n_v, wu, variable, rigorous) -> _Forms:

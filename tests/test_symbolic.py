@@ -12,7 +12,7 @@ from test_guard_helpers import random_net
 from rrtguard.boxes import Box
 from rrtguard.control.certificate import certify_chain
 from rrtguard.control.phase_lp import PhaseLpSolver
-from rrtguard.control.symbolic_lp import symbolic_lp
+from rrtguard.control.symbolic_lp import region_chain, symbolic_lp
 from rrtguard.model import ReluMLP
 from rrtguard.symbolic import symbolic_boxes, symbolic_chain
 
@@ -190,8 +190,8 @@ def test_rounded_boxes_contain_the_exact_image(seed, N, depth):
 
 @settings(max_examples=40, **SETTINGS)
 @given(seed=st.integers(0, 10**6), hidden=st.sampled_from([(4,), (4, 3)]), n_u=st.sampled_from([1, 2]),
-       N=st.integers(1, 4), n_obs=st.integers(0, 3))
-def test_symbolic_lp_plans_are_safe(seed, hidden, n_u, N, n_obs):
+       N=st.integers(1, 4), n_obs=st.integers(0, 3), depth=st.sampled_from([0, 1]))
+def test_symbolic_lp_plans_are_safe(seed, hidden, n_u, N, n_obs, depth):
     """The LP's plan: its own boxes (at the plan) hold the sampled trajectories and lie inside X shrunk and
     off every grown obstacle; the certificate's verdict on it is sound (a certified plan's boxes hold the
     samples and miss the obstacles)."""
@@ -210,13 +210,12 @@ def test_symbolic_lp_plans_are_safe(seed, hidden, n_u, N, n_obs):
     og_hi = np.array([o.upper for o in obs]).reshape(-1, 2) + m
     lo_r, hi_r = np.maximum(U_LO, hint - 0.1), np.minimum(U_HI, hint + 0.1)
     refs = np.tile(rng.uniform(-2, 2, 2), (N, 1))
-    lp = symbolic_lp(model, a0x, b0x, lo_r, hi_r, Ub.lower, Ub.upper, eps_u, eps_x, X.lower + m, X.upper - m, og_lo,
-                     og_hi, refs, np.ones(2), hint)
+    ch = region_chain(model, a0x, b0x, lo_r, hi_r, Ub.lower, Ub.upper, eps_u, eps_x, depth)
+    lp = symbolic_lp(ch, lo_r, hi_r, X.lower + m, X.upper - m, og_lo, og_hi, refs, np.ones(2), hint)
     out = PhaseLpSolver(1e-9, None).solve(lp)
     if out.status != "optimal":
         return
     v = np.clip(out.z[:lp.n_v].reshape(N, n_u), lo_r, hi_r)
-    ch = symbolic_chain(model, a0x, b0x, Ub.lower, Ub.upper, eps_u, eps_x, lo_r, hi_r, variable=True)
     samples = _trajectories(rng, model, a0x, b0x, v, eps_u, eps_x)
     for i, x in enumerate(samples):
         (Ml, cl), (Mh, chh) = ch.lo[i], ch.hi[i]

@@ -29,7 +29,6 @@ from ..boxes import Box, as_vector, check_eps_x
 from ..limits import check_horizon
 from ..measurement import MeasuredSet
 from ..model import ReluMLP
-from ..symbolic import symbolic_chain
 from .certificate import certify_measured, stack_obstacles
 from .formulation import ENCODINGS, MilpSpec, StageData, StepData, assemble
 from .layout_cache import LayoutCache
@@ -37,7 +36,7 @@ from .phase_lp import PhaseLpSolver, phase_lp
 from .reach import Reach
 from .result import GuardResult, GuardStatus, describe_exception
 from .solver import TOL
-from .symbolic_lp import symbolic_lp
+from .symbolic_lp import at, region_chain, symbolic_lp
 from .trust import control_regions, fix_to_hint, hint_point, plan_hint, restrict_controls
 from .vertex import VertexSolver
 
@@ -55,6 +54,9 @@ SYMBOLIC_SHRINK = (1.0, 0.25, 0.0625, 0.015625)
 #: the symbolic LP runs when the hint's last interval box is this many times wider than its symbolic box in some
 #: dimension (the interval chain blows up; the pendulum 3-16-16-2: 100x at N = 5, the shipped car ~1x)
 SYMBOLIC_GAIN = 2.0
+#: stages of back-substitution in the symbolic tier's chains (``symbolic.symbolic_chain``; 1 took the pendulum's
+#: N = 10 boxes from 650 to 1.8 wide at fixed controls, more stages gained little)
+SYMBOLIC_DEPTH = 1
 
 
 def _check_options(model, state_box, control_box, encoding, backend, time_limit, u_splits, horizon) -> None:
@@ -404,27 +406,28 @@ class SafetyGuard:
     def _run_symbolic_lp(self, t0, meas: MeasuredSet, x_refs, hint, d) -> GuardResult | None:
         """The symbolic LP (``symbolic_lp``) on the trust region of half-width ``d`` around the hint, then on
         regions 4, 16 and 64 times smaller (its boxes are relaxations over the region: a smaller region gives
-        tighter ones, down to the fixed-control boxes of the certificate); the first certified plan, or None."""
+        tighter ones, down to the fixed-control boxes of the certificate); the first certified plan, or None.
+        Only where the interval chain blows up: when the hint's last interval box is ``SYMBOLIC_GAIN`` times
+        wider than its symbolic box in some dimension; elsewhere the interval tiers (no relaxation over the
+        region, objectives comparable with the full MILP's) keep the step."""
         if meas.empty:
             return None
         U = self.control_box
-        Hc = U.clip_point(hint)
-        ib = hint_point(self.model, meas.lower, meas.upper, Hc, U.lower, U.upper, self.eps_u, self.eps_x)[-1]
-        sb = symbolic_chain(self.model, meas.lower, meas.upper, U.lower, U.upper, self.eps_u, self.eps_x, Hc, Hc,
-                            variable=False).box[-1]
-        # only where the interval chain blows up: elsewhere the interval tiers (no relaxation over the region,
-        # objectives comparable with the full MILP's) keep the step
-        if not np.any(ib[2] - ib[1] > SYMBOLIC_GAIN * (sb[1] - sb[0])):
-            return None
         refs = self.state_box.clip_point(x_refs)
         if self._phase_solver is None:
             self._phase_solver = PhaseLpSolver(_TOL, self.time_limit)
         nx = self.n_x
         for k, shrink in enumerate(SYMBOLIC_SHRINK):
             lo, hi, _, _ = control_regions(U, self.eps_u, hint, d * shrink)
-            lp = symbolic_lp(self.model, meas.lower, meas.upper, lo, hi, U.lower, U.upper, self.eps_u, self.eps_x,
-                             self._xs_lo, self._xs_hi, self._og_lo, self._og_hi, refs, self.weights,
-                             np.clip(hint, lo, hi))
+            Hc = np.clip(hint, lo, hi)
+            ch = region_chain(self.model, meas.lower, meas.upper, lo, hi, U.lower, U.upper, self.eps_u, self.eps_x,
+                              SYMBOLIC_DEPTH)
+            if k == 0:
+                ib = hint_point(self.model, meas.lower, meas.upper, Hc, U.lower, U.upper, self.eps_u, self.eps_x)[-1]
+                s_lo, s_hi = at(ch, self.horizon - 1, Hc.reshape(-1))
+                if not np.any(ib[2] - ib[1] > SYMBOLIC_GAIN * (s_hi - s_lo)):
+                    return None
+            lp = symbolic_lp(ch, lo, hi, self._xs_lo, self._xs_hi, self._og_lo, self._og_hi, refs, self.weights, Hc)
             if lp is None:
                 continue
             out = self._phase_solver.solve(lp)

@@ -24,14 +24,26 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..symbolic import symbolic_chain
+from ..symbolic import SymbolicChain, symbolic_chain
 from .phase_lp import PhaseLp
 
-__all__ = ["symbolic_lp"]
+__all__ = ["symbolic_lp", "region_chain", "at"]
 
 
-def symbolic_lp(model, a0x, b0x, ctrl_lo, ctrl_hi, u_lo, u_hi, eps_u, eps_x, xs_lo, xs_hi, og_lo, og_hi, x_refs,
-                weights, hint, decide: bool = True) -> PhaseLp | None:
+def region_chain(model, a0x, b0x, ctrl_lo, ctrl_hi, u_lo, u_hi, eps_u, eps_x, depth: int = 1) -> SymbolicChain:
+    """The symbolic chain with the controls as symbols over the region (``symbolic_chain``, ``depth`` stages
+    of back-substitution): the input of ``symbolic_lp``."""
+    return symbolic_chain(model, a0x, b0x, u_lo, u_hi, eps_u, eps_x, ctrl_lo, ctrl_hi, variable=True, depth=depth)
+
+
+def at(ch: SymbolicChain, i: int, v):
+    """Stage i's box of the chain at the controls v (flattened): (lo, hi)."""
+    (Ml, cl), (Mh, chh) = ch.lo[i], ch.hi[i]
+    return Ml @ v + cl, Mh @ v + chh
+
+
+def symbolic_lp(ch: SymbolicChain, ctrl_lo, ctrl_hi, xs_lo, xs_hi, og_lo, og_hi, x_refs, weights, hint,
+                decide: bool = True) -> PhaseLp | None:
     """The LP of the module docstring, or None when the hint does not decide an obstacle's face and
     ``decide`` is False.  With ``decide`` (the guard's use) an obstacle the hint's box meets is passed on the
     face it overlaps least: still a restriction (every feasible box passes it there), but one that no longer
@@ -39,11 +51,10 @@ def symbolic_lp(model, a0x, b0x, ctrl_lo, ctrl_hi, u_lo, u_hi, eps_u, eps_x, xs_
 
     ``ctrl_lo``, ``ctrl_hi``: the trust region per stage; ``xs_lo``, ``xs_hi``: X shrunk by the solver margin;
     ``og_lo``, ``og_hi``: every obstacle grown by it; ``x_refs``: the references clipped into X; ``hint``:
-    the hint clipped into the region."""
+    the hint clipped into the region; ``ch``: ``region_chain`` over that region."""
     N, n_u = ctrl_lo.shape
-    n_x = a0x.size
+    n_x = xs_lo.size
     nv = N * n_u
-    ch = symbolic_chain(model, a0x, b0x, u_lo, u_hi, eps_u, eps_x, ctrl_lo, ctrl_hi, variable=True)
     vh = hint.reshape(-1)
     r_lo, r_hi = ctrl_lo.reshape(-1), ctrl_hi.reshape(-1)
     rows_A, rows_b = [], []
