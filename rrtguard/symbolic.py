@@ -4,7 +4,7 @@ Interval propagation of the chain B_{i+1} = f~(B_i x [u_i +- eps_u]) + eps_x (eq
 mip_struct_linear/relu/out, mip_actual_reachable, chained) forgets at every stage which corner of B_i
 produced which output: the wrapping effect of |W_l| ... |W_1| makes B_i grow geometrically even where the
 true reachable set does not.  Here every quantity of the unrolled net carries a lower and an upper affine
-form in the *symbols* s = (v, xi) instead (Neurify / DeepPoly without back-substitution):
+form in the *symbols* s = (v, xi) instead (Neurify / DeepPoly; back-substitution below):
 
 * v: the decision controls u_0..u_{N-1} (``variable=True``, the symbolic LP over a trust region) or none
   (controls fixed: the certificate);
@@ -32,7 +32,18 @@ nonnegative error vector e (the exact real-number form lies within e of the comp
 domain), grown at every product by Higham's gamma bound on |W| |form| + |b| as in
 ``model.interval_affine(outward=True)``; lambda is rounded up (a steeper chord through (l, 0) stays above
 ReLU on [l, h]), concretisation is rounded outward.  So each box contains the exact real image of the
-input set under every admissible noise.  Plain numpy, no solver.
+input set under every admissible noise.
+
+Back-substitution (``depth`` >= 1, DeepPoly's backward pass).  The forward forms mix L and U at every
+layer (W+ L + W- U), and over 2N ReLU layers those gaps compound: on the bench's plain 3-16-16-2 pendulum
+MLP the forward forms still grew to 650 wide at N = 10 (true set ~0.5).  With ``depth`` = k every
+neuron's pre-bounds and every stage's output forms are instead computed backwards from the neuron itself:
+C z_t = (C W_t) y + C b_t, through each ReLU by the sign of the running coefficient (upper relaxation
+lambda (z - l) for a positive one, alpha z for a negative one), through the stage inputs into the
+control forms and the w_x symbols, down to stage i - k + 1, where x's forms (themselves back-substituted)
+are substituted; k = N goes down to x_0.  One stage (k = 1) took that N = 10 box to 1.8 wide.  Rigorous
+mode adds, per backward step, Higham's gamma bound on |C| |W| times the concrete magnitudes of the layer's
+input (|pre-bounds|; 0 <= ReLU(z) <= max(h, 0)), and rounds the accumulated bound up.  Plain numpy, no solver.
 """
 from __future__ import annotations
 

@@ -333,9 +333,11 @@ class SafetyGuard:
         trust: with a hint, a fraction of U's width per control dimension (or one for all; default the
         guard's ``trust``): first the step restricted to u_i in hint_i +- trust (U_hi - U_lo) (``trust``:
         much faster at long horizons, but a restriction that can miss the optimum; its result says so in
-        ``message``) -- the LP of the hint's phases and faces (``phase_lp``; with ``trust_lp``), else the
-        region's MILP -- then the full MILP when that gives no certified control.  Without ``trust`` the
-        hint is only a MIP start (when ``mip_start`` is set; off by default, it was measured slower).
+        ``message``) -- the LP of the hint's phases and faces (``phase_lp``; with ``trust_lp``), then where
+        the hint's interval boxes blow up the LP on the symbolic chain's boxes (``symbolic_lp``; with
+        ``symbolic_lp``), else the region's MILP -- then the full MILP when that gives no certified control.
+        Without ``trust`` the hint is only a MIP start (when ``mip_start`` is set; off by default, it was
+        measured slower).
         full: False skips that full MILP (seconds at long horizons) and returns the trust region's failure,
         for a caller with a cheaper certified fallback (the closed loop: the shifted tail, ``recertify``).
 
