@@ -7,7 +7,7 @@ from fractions import Fraction
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_guard_helpers import random_net
+from test_guard_helpers import random_net, random_problem, sample_trajectories
 
 from rrtguard.boxes import Box
 from rrtguard.control.certificate import certify_chain
@@ -230,6 +230,35 @@ def test_symbolic_lp_plans_are_safe(seed, hidden, n_u, N, n_obs, depth):
         for c, x in zip(certs, samples, strict=True):
             assert np.all(c.box.contains(x))
             assert all(c.box.is_disjoint(o) for o in obs)
+
+
+@settings(max_examples=60, **SETTINGS)
+@given(seed=st.integers(0, 10**6), hidden=st.sampled_from([(4,), (4, 3), (6, 6)]), N=st.integers(2, 4),
+       n_obs=st.integers(0, 3))
+def test_certificate_only_accepts_more(seed, hidden, N, n_obs):
+    """The certificate with the symbolic chain: every plan the interval chain passes still passes with the
+    same boxes; a plan only the symbolic chain passes has boxes that hold sampled trajectories and miss every
+    obstacle; each of its boxes lies inside the interval chain's."""
+    p = random_problem(seed, 2, hidden, n_obs)
+    rng = np.random.default_rng(seed)
+    controls = rng.uniform(-1, 1, (N, 2))
+    meas_lo = np.maximum(p["X"].lower, p["y"] - p["eps_y"])
+    meas_hi = np.minimum(p["X"].upper, p["y"] + p["eps_y"])
+    lo, hi = np.array([o.lower for o in p["obstacles"]]).reshape(-1, 2), np.array([o.upper for o in p["obstacles"]]
+                                                                                   ).reshape(-1, 2)
+    args = (p["model"], p["X"], p["U"], p["eps_x"], p["eps_u"], lo, hi, meas_lo, meas_hi, controls, 1e-9)
+    plain = certify_chain(*args, symbolic=False)
+    sym = certify_chain(*args)
+    if plain[-1].ok and len(plain) == N:
+        assert sym == plain
+        return
+    if not (sym[-1].ok and len(sym) == N):
+        return
+    for c, x in zip(sym, sample_trajectories(p, controls, rng), strict=True):
+        assert np.all(c.box.contains(x)) and all(c.box.is_disjoint(o) for o in p["obstacles"])
+    for c, q in zip(sym, plain, strict=False):
+        if q.box is not None:
+            assert q.box.contains_box(c.box)
 
 
 # -- the guard on a plain MLP whose interval boxes blow up -------------------------------------------------
