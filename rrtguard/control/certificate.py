@@ -22,6 +22,12 @@ roughly m_s from every obstacle and from the edge of X; the certificate demands 
 (default m_s / 100 plus the outward rounding), so tolerance effects can never turn a box that touches an
 obstacle into "optimal".  Soundness does not rest on that argument: a control the certificate rejects is
 never applied ("uncertified").
+
+Horizons.  A plan of N > 1 controls that the interval chain rejects is checked once more with every box
+intersected with the symbolic chain's box at the same controls (``certify_chain``, ``rrtguard.symbolic``:
+one-shot propagation of the unrolled horizon, rounded outward with Higham's gamma bounds like
+``interval_affine``), which does not blow up along the chain; both are enclosures of the exact reachable
+set, so the intersection is one.  Plans the interval chain passes keep their boxes bit for bit.
 """
 from __future__ import annotations
 
