@@ -29,6 +29,7 @@ from ..boxes import Box, as_vector, check_eps_x
 from ..limits import check_horizon
 from ..measurement import MeasuredSet
 from ..model import ReluMLP
+from ..symbolic import symbolic_chain
 from .certificate import certify_measured, stack_obstacles
 from .formulation import ENCODINGS, MilpSpec, StageData, StepData, assemble
 from .layout_cache import LayoutCache
@@ -36,7 +37,7 @@ from .phase_lp import PhaseLpSolver, phase_lp
 from .reach import Reach
 from .result import GuardResult, GuardStatus, describe_exception
 from .solver import TOL
-from .symbolic_lp import at, region_chain, symbolic_lp
+from .symbolic_lp import region_chain, symbolic_lp
 from .trust import control_regions, fix_to_hint, hint_point, plan_hint, restrict_controls
 from .vertex import VertexSolver
 
@@ -52,8 +53,10 @@ DEFAULT_TIME_LIMIT = 10.0
 #: the symbolic LP's regions, as fractions of the trust region (``_run_symbolic_lp``)
 SYMBOLIC_SHRINK = (1.0, 0.25, 0.0625, 0.015625)
 #: the symbolic LP runs when the hint's last interval box is this many times wider than its symbolic box in some
-#: dimension (the interval chain blows up; the pendulum 3-16-16-2: 100x at N = 5, the shipped car ~1x)
-SYMBOLIC_GAIN = 2.0
+#: dimension: where the interval chain has blown up (the pendulum 3-16-16-2: 19-47x at N = 2, 60-100x at N = 3,
+#: 1e4x at N = 5; the shipped car ~1x).  Below it the interval tiers keep the step: on the tests' random 2-4-2 and
+#: 2-4-3-2 nets at N = 2, 3 the ratio passed 2 in 24 % of 4,800 hints, 10 in 0.3 %, 20 never
+SYMBOLIC_GAIN = 20.0
 #: stages of back-substitution in the symbolic tier's chains (``symbolic.symbolic_chain``; 1 took the pendulum's
 #: N = 10 boxes from 650 to 1.8 wide at fixed controls, more stages gained little)
 SYMBOLIC_DEPTH = 1
@@ -419,16 +422,17 @@ class SafetyGuard:
         if self._phase_solver is None:
             self._phase_solver = PhaseLpSolver(_TOL, self.time_limit)
         nx = self.n_x
+        Hc = U.clip_point(hint)
+        ib = hint_point(self.model, meas.lower, meas.upper, Hc, U.lower, U.upper, self.eps_u, self.eps_x)[-1]
+        s_lo, s_hi = symbolic_chain(self.model, meas.lower, meas.upper, U.lower, U.upper, self.eps_u, self.eps_x, Hc,
+                                    Hc, variable=False, depth=SYMBOLIC_DEPTH).box[-1]
+        if not np.any(ib[2] - ib[1] > SYMBOLIC_GAIN * (s_hi - s_lo)):
+            return None
         for k, shrink in enumerate(SYMBOLIC_SHRINK):
             lo, hi, _, _ = control_regions(U, self.eps_u, hint, d * shrink)
             Hc = np.clip(hint, lo, hi)
             ch = region_chain(self.model, meas.lower, meas.upper, lo, hi, U.lower, U.upper, self.eps_u, self.eps_x,
                               SYMBOLIC_DEPTH)
-            if k == 0:
-                ib = hint_point(self.model, meas.lower, meas.upper, Hc, U.lower, U.upper, self.eps_u, self.eps_x)[-1]
-                s_lo, s_hi = at(ch, self.horizon - 1, Hc.reshape(-1))
-                if not np.any(ib[2] - ib[1] > SYMBOLIC_GAIN * (s_hi - s_lo)):
-                    return None
             lp = symbolic_lp(ch, lo, hi, self._xs_lo, self._xs_hi, self._og_lo, self._og_hi, refs, self.weights, Hc)
             if lp is None:
                 continue
