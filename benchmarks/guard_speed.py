@@ -249,11 +249,25 @@ def _stats(rows):
         {k: st.count(k) for k in sorted(set(st))}
 
 
-def horizon_table(cases, horizons, n_steps, time_limit):
+def _rollout_hint(g1, m, y, ey, off, mid, N):
+    """The cold step's ``rollout`` hint: the N = 1 guard applied greedily along the model's nominal
+    trajectory (x_{k+1} = f~(x_k, u_k), reference f~(x_k, mid) + off as the bench's), each control one-step
+    safe, where repeating the first control runs into an obstacle or out of X."""
+    x, H = np.asarray(y, float), []
+    for _ in range(N):
+        r = g1.solve(x, ey, m.step(x, mid) + off)
+        u = r.u if r.ok else (H[-1] if H else mid)
+        H.append(u)
+        x = m.step(x, u)
+    return np.array(H)
+
+
+def horizon_table(cases, horizons, n_steps, time_limit, cold_hint="repeat"):
     """Per case and horizon N, on chained steps: from each start, a cold step (hint: the N = 1 optimum
-    repeated) gives a plan; the next step (true model, nominal control) is timed with the full MILP
-    (HiGHS, exact) and with the trust region around the shifted plan (bnb backend, LOOP_TRUST) -- the
-    closed loop's situation.  gap = trust objective - full optimum on the steps both solved."""
+    repeated, or with ``cold_hint="rollout"`` the N = 1 guard rolled out along the model) gives a plan; the
+    next step (true model, nominal control) is timed with the full MILP (HiGHS, exact) and with the trust
+    region around the shifted plan (bnb backend, LOOP_TRUST) -- the closed loop's situation.  gap = trust
+    objective - full optimum on the steps both solved."""
     from rrtguard.control.trust import LOOP_TRUST, shifted_plan
 
     print()
@@ -280,7 +294,9 @@ def horizon_table(cases, horizons, n_steps, time_limit):
                 r1 = g1.solve(y, ey, xr)
                 if not r1.ok:
                     continue
-                plan = gt.solve(y, ey, xr, hint=np.repeat(r1.u[None], N, axis=0), trust=LOOP_TRUST) if N > 1 else r1
+                h0 = (np.repeat(r1.u[None], N, axis=0) if cold_hint == "repeat" else
+                      _rollout_hint(g1, m, y, ey, off, _mid(case), N))
+                plan = gt.solve(y, ey, xr, hint=h0, trust=LOOP_TRUST) if N > 1 else r1
                 if not plan.ok:  # no plan to shift: counted, the step is not timed
                     cold[str(plan.status)] = cold.get(str(plan.status), 0) + 1
                     continue
@@ -328,6 +344,9 @@ def main(argv=None):
     ap.add_argument("--horizon-cases", default="robot,car,shipped,pendulum,deep",
                     help="cases of the horizon table")
     ap.add_argument("--horizon-time-limit", type=float, default=5.0, help="seconds per solve in the horizon table")
+    ap.add_argument("--cold-hint", choices=("repeat", "rollout"), default="repeat",
+                    help="the horizon table's cold-step hint: the N = 1 optimum repeated (default), or the N = 1 "
+                         "guard rolled out along the model")
     a = ap.parse_args(argv)
     n = a.steps or (40 if a.quick else 200)
     cases = a.cases.split(",")
@@ -418,7 +437,8 @@ def main(argv=None):
         print(f"carlike 10k / 20 obstacles (fast, median): {c10k / c20:.2f}x")
     horizons = [int(h) for h in a.horizons.split(",") if h.strip()]
     if horizons and car_cases:
-        horizon_table(car_cases, horizons, a.horizon_steps or (6 if a.quick else 15), a.horizon_time_limit)
+        horizon_table(car_cases, horizons, a.horizon_steps or (6 if a.quick else 15), a.horizon_time_limit,
+                      a.cold_hint)
 
 
 if __name__ == "__main__":
