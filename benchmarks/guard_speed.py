@@ -249,18 +249,33 @@ def _stats(rows):
         {k: st.count(k) for k in sorted(set(st))}
 
 
-def horizon_table(cases, horizons, n_steps, time_limit):
+def _rollout_hint(g1, m, y, ey, off, mid, N):
+    """The cold step's ``rollout`` hint: the N = 1 guard applied greedily along the model's nominal
+    trajectory (x_{k+1} = f~(x_k, u_k), reference f~(x_k, mid) + off as the bench's), each control one-step
+    safe, where repeating the first control runs into an obstacle or out of X."""
+    x, H = np.asarray(y, float), []
+    for _ in range(N):
+        r = g1.solve(x, ey, m.step(x, mid) + off)
+        u = r.u if r.ok else (H[-1] if H else mid)
+        H.append(u)
+        x = m.step(x, u)
+    return np.array(H)
+
+
+def horizon_table(cases, horizons, n_steps, time_limit, cold_hint="repeat"):
     """Per case and horizon N, on chained steps: from each start, a cold step (hint: the N = 1 optimum
-    repeated) gives a plan; the next step (true model, nominal control) is timed with the full MILP
-    (HiGHS, exact) and with the trust region around the shifted plan (bnb backend, LOOP_TRUST) -- the
-    closed loop's situation.  gap = trust objective - full optimum on the steps both solved."""
+    repeated, or with ``cold_hint="rollout"`` the N = 1 guard rolled out along the model) gives a plan; the
+    next step (true model, nominal control) is timed with the full MILP (HiGHS, exact) and with the trust
+    region around the shifted plan (bnb backend, LOOP_TRUST) -- the closed loop's situation.  gap = trust
+    objective - full optimum on the steps both solved."""
     from rrtguard.control.trust import LOOP_TRUST, shifted_plan
 
     print()
     print(f"horizon N on chained steps (full: HiGHS MIP, exact, {time_limit:g} s limit; trust: bnb backend, trust "
           f"region {LOOP_TRUST} of U around the shifted plan, full MILP when it fails)")
     print("  (trust tiers: the phase LP (control/phase_lp.py), the region's MILP with the hint's binaries fixed, the")
-    print("  region's MILP, the full MILP; lp = steps the phase LP served, fallbk = steps the full MILP served)")
+    print("  region's MILP, the full MILP; lp = steps the phase LP served, fallbk = steps the full MILP served;")
+    print("  where the phase LP fails and the interval boxes blow up, the symbolic LP (control/symbolic_lp.py) first)")
     print(f"{'case':<10} {'N':>3} {'full med':>8} {'p90':>8} {'max':>8} {'bin':>4}  "
           f"{'trust med':>9} {'p90':>8} {'max':>8} {'bin':>4} {'lp':>4} {'fallbk':>6} {'gap med':>9} {'gap max':>9}  "
           f"statuses")
@@ -269,17 +284,19 @@ def horizon_table(cases, horizons, n_steps, time_limit):
         g1 = _guard(case, 1)
         starts = case["steps"][:n_steps]
         for N in horizons:
-            if N > 1 and name in ("pendulum", "deep"):  # boxes blow up: every solve can hit the limit
+            if N > 1 and name in ("pendulum", "deep"):  # the full MILP's interval boxes blow up: it hits the limit
                 starts = case["steps"][:min(n_steps, 3)]
             gf = _guard(case, N, time_limit=time_limit)
             gt = _guard(case, N, backend="bnb", time_limit=time_limit)
-            full, tr, gaps, fb, n_lp, cold = [], [], [], 0, 0, {}
+            full, tr, gaps, fb, n_lp, n_sym, cold = [], [], [], 0, 0, 0, {}
             for y, ey, xr in starts:
                 off = xr - m.step(y, _mid(case))
                 r1 = g1.solve(y, ey, xr)
                 if not r1.ok:
                     continue
-                plan = gt.solve(y, ey, xr, hint=np.repeat(r1.u[None], N, axis=0), trust=LOOP_TRUST) if N > 1 else r1
+                h0 = (np.repeat(r1.u[None], N, axis=0) if cold_hint == "repeat" else
+                      _rollout_hint(g1, m, y, ey, off, _mid(case), N))
+                plan = gt.solve(y, ey, xr, hint=h0, trust=LOOP_TRUST) if N > 1 else r1
                 if not plan.ok:  # no plan to shift: counted, the step is not timed
                     cold[str(plan.status)] = cold.get(str(plan.status), 0) + 1
                     continue
@@ -291,6 +308,7 @@ def horizon_table(cases, horizons, n_steps, time_limit):
                     t = gt.solve(y2, ey, xr2, hint=shifted_plan(plan.controls), trust=LOOP_TRUST)
                     fb += int(t.ok and "trust region" not in t.message)
                     n_lp += int(t.ok and "LP of the hint" in t.message)
+                    n_sym += int(t.ok and "symbolic LP" in t.message)
                 else:
                     t = gt.solve(y2, ey, xr2)
                 tr.append((t.status, t.solve_ms, t.n_binaries))
@@ -300,6 +318,7 @@ def horizon_table(cases, horizons, n_steps, time_limit):
             ts, tc = _stats(tr)
             gm = f"{np.median(gaps):9.2e} {max(gaps):9.2e}" if gaps else f"{'-':>9} {'-':>9}"
             print(f"{name:<10} {N:>3} {fs}  {ts:>36} {n_lp:>4} {fb:>6} {gm}  full {fc}; trust {tc}"
+                  + (f"; symbolic LP served {n_sym}" if n_sym else "")
                   + (f"; cold step without a plan {cold}" if cold else ""))
             if not any(r[0] == "optimal" for r in full + tr):
                 print(f"{name:<10} longer horizons skipped: nothing solved at N = {N}")
@@ -325,6 +344,9 @@ def main(argv=None):
     ap.add_argument("--horizon-cases", default="robot,car,shipped,pendulum,deep",
                     help="cases of the horizon table")
     ap.add_argument("--horizon-time-limit", type=float, default=5.0, help="seconds per solve in the horizon table")
+    ap.add_argument("--cold-hint", choices=("repeat", "rollout"), default="repeat",
+                    help="the horizon table's cold-step hint: the N = 1 optimum repeated (default), or the N = 1 "
+                         "guard rolled out along the model")
     a = ap.parse_args(argv)
     n = a.steps or (40 if a.quick else 200)
     cases = a.cases.split(",")
@@ -415,7 +437,8 @@ def main(argv=None):
         print(f"carlike 10k / 20 obstacles (fast, median): {c10k / c20:.2f}x")
     horizons = [int(h) for h in a.horizons.split(",") if h.strip()]
     if horizons and car_cases:
-        horizon_table(car_cases, horizons, a.horizon_steps or (6 if a.quick else 15), a.horizon_time_limit)
+        horizon_table(car_cases, horizons, a.horizon_steps or (6 if a.quick else 15), a.horizon_time_limit,
+                      a.cold_hint)
 
 
 if __name__ == "__main__":
