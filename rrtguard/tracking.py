@@ -122,11 +122,12 @@ def _guarded_control(platform: Platform, guard, meas, x_ref, res: TrackResult, o
     applied: the region around ``tail`` (the last applied plan's remaining controls, shifted); the shifted-tail
     fallback, ``tail`` itself re-certified from this measurement intersected with the last certified box
     (``SafetyGuard.recertify``); the region around ``nominal`` (the reference path's own controls toward this
-    step's targets: the centre on the first step, or after a step without a plan); both regions ``WIDE`` times
-    wider; then ``short()``, the horizon-1 guard (exact, milliseconds), counted in ``short_steps``: its control is
-    certified for the next box like any other, it only comes without an N-step plan behind it.  The full N-step
-    MILP (seconds at N = 10) would add nothing there: its first step is a horizon-1 plan, so when the horizon-1
-    guard has none it has none either.  Without ``short`` the full MILP is the last rung.
+    step's targets: the centre on the first step, or after a step without a plan); the region around the
+    horizon-1 guard rolled out along the model (``_rollout``); the first two regions ``WIDE`` times wider; then
+    ``short()``, the horizon-1 guard (exact, milliseconds), counted in ``short_steps``: its control is certified
+    for the next box like any other, it only comes without an N-step plan behind it.  The full N-step MILP
+    (seconds at N = 10) would add nothing there: its first step is a horizon-1 plan, so when the horizon-1 guard
+    has none it has none either.  Without ``short`` the full MILP is the last rung.
     The loop's re-check starts from the same input set as the guard call whose control it applies (the
     measurement alone for ``solve``, the measurement cap ``prior`` for the tail: ``MeasuredSet``)."""
     from .control.certificate import certify_measured
@@ -144,13 +145,20 @@ def _guarded_control(platform: Platform, guard, meas, x_ref, res: TrackResult, o
     U = sc.control_box
     wide = np.minimum(1.0, WIDE * np.asarray(guard.trust) / (U.upper - U.lower)) if trusts else None  # fractions
     centres = [c for c in (tail if has_tail else None, nominal if trusts else None) if c is not None]
-    for i, (hint, trust) in enumerate([(c, None) for c in centres] + [(c, wide) for c in centres if wide is not None]):
+    rungs = [(c, None) for c in centres]
+    if trusts and short is not None and len(x_ref) > 1:
+        rungs.append((lambda: _rollout(short(), platform.model, meas, x_ref), None))
+    rungs += [(c, wide) for c in centres if wide is not None]
+    for i, (hint, trust) in enumerate(rungs):
         if i == 1 and has_tail:
             kept = guard.recertify(meas.y, meas.eps_y, tail, prior)
             if kept.ok:
                 sol, used_prior = kept, prior
                 res.fallback_steps += 1
                 break
+        hint = hint() if callable(hint) else hint
+        if hint is None:
+            continue
         sol = guard.solve(meas.y, meas.eps_y, xr, hint=hint, trust=trust, full=False)
         if sol.status not in failed:
             break
@@ -314,6 +322,21 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
         res.tracking_error = np.concatenate([polyline_distance(X[s0:e], platform.plane_point(path))
                                              for (s0, path), e in zip(segments, ends) if e > s0])
     return res
+
+
+def _rollout(one, model, meas, x_ref):
+    """A hint for the horizon: the horizon-1 guard ``one`` applied greedily along the model's nominal trajectory
+    from the measurement toward each step's target (each control one-step safe from the box around that nominal
+    state, not a plan: the trust region around it is what gets certified), or None when not even the first
+    step has a control."""
+    x, H = np.asarray(meas.y, dtype=np.float64), []
+    for target in x_ref:
+        r = one.solve(x, meas.eps_y, target)
+        if not r.ok:
+            break
+        H.append(np.asarray(r.u, dtype=np.float64))
+        x = model.step(x, H[-1])
+    return np.array(H) if H else None
 
 
 def _replan(replan: Callable, x_est: np.ndarray, i: int):

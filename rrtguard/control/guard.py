@@ -156,7 +156,8 @@ class SafetyGuard:
         #: with a trust region, first the LP with every binary fixed as at the hint (``trust.fix_to_hint``)
         self.trust_lp = True
         #: a trust region's MILP with more free binaries than this is declined (status timeout, at once) instead of
-        #: solved (seconds at N = 10): for a caller with cheaper fallbacks (the closed loop's ladder); None: no limit
+        #: solved (seconds at N = 10), for a caller with cheaper fallbacks; None (default): no limit.  The closed
+        #: loop keeps None: on the unicycle the declined MILPs were the plans that arrived (README, inertia)
         self.region_binaries_max: int | None = None
         self._phase_solver = None
         #: at N > 1, when the phase LP gives no certified plan: the LP on the symbolic chain's boxes (``symbolic_lp``)

@@ -216,7 +216,6 @@ class Platform:
     def make_guard(self, **kw):
         """The ``SafetyGuard`` for this platform (keyword options pass through: encoding, backend, horizon, ...);
         with the map's [guard] invariant every certified box must lie in that set."""
-        from ..control.bnb_backend import MAX_FREE
         from ..control.guard import SafetyGuard
         from ..control.trust import LOOP_TRUST
 
@@ -226,14 +225,9 @@ class Platform:
         if kw["horizon"] > 1:  # horizons: the trust region around the last plan first, solved by branch and bound
             kw.setdefault("trust", LOOP_TRUST)
             kw.setdefault("backend", "bnb")
-        guard = SafetyGuard(self.model, state_box=sc.state_box, control_box=sc.control_box, eps_x=self.eps_x,
-                            eps_u=self.eps_u, obstacles=self.guard_obstacles,
-                            encoding=kw.pop("encoding", self.encoding), weights=self.weights, **kw)
-        if guard.horizon > 1:
-            # the loop's ladder has cheaper rungs than a region MILP beyond what branch and bound solves itself
-            # (HiGHS's MIP takes over there: seconds at N = 10)
-            guard.region_binaries_max = MAX_FREE
-        return guard
+        return SafetyGuard(self.model, state_box=sc.state_box, control_box=sc.control_box, eps_x=self.eps_x,
+                           eps_u=self.eps_u, obstacles=self.guard_obstacles, encoding=kw.pop("encoding", self.encoding),
+                           weights=self.weights, **kw)
 
     # -- planning ------------------------------------------------------------------------------
     def planner_filter(self) -> Callable[[np.ndarray], np.ndarray] | None:
