@@ -146,16 +146,19 @@ def _guarded_control(platform: Platform, guard, meas, x_ref, res: TrackResult, o
     wide = np.minimum(1.0, WIDE * np.asarray(guard.trust) / (U.upper - U.lower)) if trusts else None  # fractions
     centres = [c for c in (tail if has_tail else None, nominal if trusts else None) if c is not None]
     rungs = [(c, None) for c in centres]
+    if has_tail:   # the shifted tail re-certified as it is, right after the region around it
+        rungs.insert(1, ("tail", None))
     if trusts and short is not None and len(x_ref) > 1:
         rungs.append((lambda: _rollout(short(), platform.model, meas, x_ref), None))
     rungs += [(c, wide) for c in centres if wide is not None]
-    for i, (hint, trust) in enumerate(rungs):
-        if i == 1 and has_tail:
+    for hint, trust in rungs:
+        if isinstance(hint, str):
             kept = guard.recertify(meas.y, meas.eps_y, tail, prior)
             if kept.ok:
                 sol, used_prior = kept, prior
                 res.fallback_steps += 1
                 break
+            continue
         hint = hint() if callable(hint) else hint
         if hint is None:
             continue
