@@ -458,8 +458,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="planner time limit in seconds (default: the map's [planner] time_limit, else the system's)")
     pt.add_argument("--horizon", type=int, metavar="N",
                     help="the guard's horizon: N predicted boxes, each inside X and off every obstacle, one control "
-                         "applied per step, 1 <= N <= 50 (the MILP grows with N: N = 10 already takes seconds per "
-                         "step; default: the map's [guard] horizon, else 1 = the paper's eq. (mip))")
+                         "applied per step, 1 <= N <= 50; at N > 1 the loop searches a trust region around its last "
+                         "plan first (milliseconds: an LP with the plan's neuron phases fixed), and where no region "
+                         "holds a plan applies the horizon-1 guard's certified control (the full N-step MILP takes "
+                         "seconds at N = 10); default: the map's [guard] horizon, else 1 = "
+                         "the paper's eq. (mip))")
     pt.add_argument("--trust-code", action="store_true",
                     help="allow the map's [model] dynamics = \"module:function\" to be imported and run (from the "
                          "map's folder by file path, else an installed module; never the current folder); without "
@@ -517,8 +520,9 @@ def build_parser() -> argparse.ArgumentParser:
     ca.add_argument("--plan-time", type=float, metavar="S",
                     help="planner time limit per run (default: the map's [planner] time_limit, else the system's)")
     ca.add_argument("--horizon", type=int, metavar="N",
-                    help="the guard's horizon for every run, 1 <= N <= 50 (default: each map's [guard] horizon, "
-                         "else 1)")
+                    help="the guard's horizon for every run, 1 <= N <= 50 (trust region around the last plan first, "
+                         "the horizon-1 guard's certified control where no region holds a plan; see plan-and-track "
+                         "--horizon; default: each map's [guard] horizon, else 1)")
     ca.add_argument("--trust-code", action="store_true",
                     help="allow the maps' [model] dynamics to be imported, here and in every worker (see "
                          "plan-and-track --trust-code)")
