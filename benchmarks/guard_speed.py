@@ -266,8 +266,9 @@ def horizon_table(cases, horizons, n_steps, time_limit, cold_hint="repeat"):
     """Per case and horizon N, on chained steps: from each start, a cold step (hint: the N = 1 optimum
     repeated, or with ``cold_hint="rollout"`` the N = 1 guard rolled out along the model) gives a plan; the
     next step (true model, nominal control) is timed with the full MILP (HiGHS, exact) and with the trust
-    region around the shifted plan (bnb backend, LOOP_TRUST) -- the closed loop's situation.  gap = trust
-    objective - full optimum on the steps both solved."""
+    region around the shifted plan (bnb backend, LOOP_TRUST) -- the closed loop's situation (the full MILP
+    only on the first 3 steps of the pendulum and deep nets at N > 1, where it runs into the time limit).
+    gap = trust objective - full optimum on the steps both solved."""
     from rrtguard.control.trust import LOOP_TRUST, shifted_plan
 
     print()
@@ -284,12 +285,12 @@ def horizon_table(cases, horizons, n_steps, time_limit, cold_hint="repeat"):
         g1 = _guard(case, 1)
         starts = case["steps"][:n_steps]
         for N in horizons:
-            if N > 1 and name in ("pendulum", "deep"):  # the full MILP's interval boxes blow up: it hits the limit
-                starts = case["steps"][:min(n_steps, 3)]
+            # the full MILP's interval boxes blow up on these nets: it hits the limit, so it runs on 3 steps only
+            n_full = 3 if N > 1 and name in ("pendulum", "deep") else n_steps
             gf = _guard(case, N, time_limit=time_limit)
             gt = _guard(case, N, backend="bnb", time_limit=time_limit)
             full, tr, gaps, fb, n_lp, n_sym, cold = [], [], [], 0, 0, 0, {}
-            for y, ey, xr in starts:
+            for k, (y, ey, xr) in enumerate(starts):
                 off = xr - m.step(y, _mid(case))
                 r1 = g1.solve(y, ey, xr)
                 if not r1.ok:
@@ -302,8 +303,9 @@ def horizon_table(cases, horizons, n_steps, time_limit, cold_hint="repeat"):
                     continue
                 y2 = m.step(y, plan.u)
                 xr2 = m.step(y2, _mid(case)) + off
-                f = gf.solve(y2, ey, xr2)
-                full.append((f.status, f.solve_ms, f.n_binaries))
+                f = gf.solve(y2, ey, xr2) if k < n_full else None
+                if f is not None:
+                    full.append((f.status, f.solve_ms, f.n_binaries))
                 if N > 1:
                     t = gt.solve(y2, ey, xr2, hint=shifted_plan(plan.controls), trust=LOOP_TRUST)
                     fb += int(t.ok and "trust region" not in t.message)
@@ -312,7 +314,7 @@ def horizon_table(cases, horizons, n_steps, time_limit, cold_hint="repeat"):
                 else:
                     t = gt.solve(y2, ey, xr2)
                 tr.append((t.status, t.solve_ms, t.n_binaries))
-                if f.ok and t.ok:
+                if f is not None and f.ok and t.ok:
                     gaps.append(t.objective - f.objective)
             fs, fc = _stats(full)
             ts, tc = _stats(tr)
