@@ -216,7 +216,7 @@ def _record(k, x, meas, x_ref, u_cmd, u_applied, box: Box, x_next, sol, guard_ms
 def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturbance: str = "uniform",
           max_steps: int = 2000, retries: int = 3, guard=None, progress: Callable | None = None,
           adversary=None, controls: np.ndarray | None = None, short_guard: bool = True,
-          replan: Callable | None = None, stall_steps: int = 50, max_replans: int = 3) -> TrackResult:
+          replan: Callable | None = None, stall_steps: int = 50, max_replans: int = 6) -> TrackResult:
     """Run the closed loop from the scenario's start along ``reference`` (waypoints, start excluded).
 
     ``controls``: the reference's own controls (row i leads to waypoint i: ``PlanResult.reference_controls``);
@@ -225,8 +225,11 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
     certified control (``short_steps``) instead of solving the full N-step MILP (``_guarded_control``).
     ``replan(x, i) -> PlanResult`` (the i-th replan from the estimate x, the last certified box's centre): called
     when no waypoint was popped for ``stall_steps`` steps (the goal waypoint included: a car that missed the goal
-    by a hair, a unicycle stopped facing away from it), at most ``max_replans`` times; the loop then tracks the
-    new path (a failed replan keeps the old one).  Safety never depends on it: it only moves the reference.
+    by a hair, a unicycle stopped facing away from it), or when the certified box's centre stayed farther than the
+    platform's ``policy.drift_distance`` from the path it tracks for ``policy.drift_steps`` steps (custom systems: half the
+    path's clearance; a unicycle pushed sideways off its path cannot steer back within a horizon), at most
+    ``max_replans`` times; the loop then tracks the new path (a failed replan keeps the old one).  Safety never
+    depends on it: it only moves the reference.
 
     ``disturbance``: ``uniform`` or ``corners`` (see ``systems.draw_disturbance``), or ``adversarial`` with an
     ``adversary`` object (``rrtguard.adversary``).  ``retries``: re-measurements after the guard finds no
@@ -248,6 +251,10 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
         controls = np.asarray(controls, dtype=np.float64).reshape(n_ref, sc.control_box.dim)
     segments = [(0, np.vstack([np.asarray(sc.start, float)[None], np.asarray(reference, float)]))]
     last_pop, n_left = 0, len(waypoints)
+    policy = getattr(platform, "policy", None)
+    drift_d = float(getattr(policy, "drift_distance", 0.0) or 0.0)
+    drift_n, off_path = int(getattr(policy, "drift_steps", 10)), 0   # steps in a row farther than drift_d
+    path_plane = (0, None)   # (number of segments, the last segment's plane polyline), computed once per segment
     x = np.asarray(sc.start, float).copy()
     prior: Box | None = None
     truth = platform.truth   # the simulator's side: true step, collisions, clearance (never the guard's input)
@@ -307,10 +314,16 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
             # every waypoint popped but the goal itself not yet reached: aim at the goal position
             waypoints.append(platform.goal_waypoint(x_ref[0]))
         n_left = len(waypoints)
-        if replan is not None and k - last_pop >= stall_steps and len(res.replans) < max_replans:
+        if drift_d > 0:   # the tracking error of this step's box centre, against the path being tracked
+            if path_plane[0] != len(segments):
+                path_plane = (len(segments), platform.plane_point(segments[-1][1]))
+            err = float(polyline_distance(platform.plane_point(box.center)[None], path_plane[1])[0])
+            off_path = off_path + 1 if err > drift_d else 0
+        stalled = k - last_pop >= stall_steps or (drift_d > 0 and off_path >= drift_n)
+        if replan is not None and stalled and len(res.replans) < max_replans:
             res.replans.append(k + 1)
             new = _replan(replan, box.center, len(res.replans))
-            last_pop = k
+            last_pop, off_path = k, 0
             if new is not None:
                 waypoints = [np.asarray(w, float) for w in new.reference]
                 n_ref = n_left = len(waypoints)

@@ -1,7 +1,8 @@
 """Fit the unicycle-with-speed model of maps/unicycle.toml from sampled transitions (``rrtguard.fit``).
 
 x = (p_x, p_y, theta, v), u = (omega, a), dt = 0.1 s: p+ = p + dt v (cos theta, sin theta), theta+ = theta + dt omega,
-v+ = v + dt a.  8000 transitions uniform over X x U; hidden 16,16; eps_x = 2 x the held-out maximum error
+v+ = v + dt a.  8000 transitions uniform over X x U (theta in [-pi/2, 3pi/2]); hidden 16,16 (plus the
+pass-through neurons: 6-22-22-4); eps_x = 2 x the held-out maximum error
 (a measured bound, not a proof), written into the model file and printed for the map's [uncertainty] eps_x.
 
     python scripts/make_unicycle.py
@@ -14,7 +15,9 @@ from rrtguard.boxes import Box
 from rrtguard.learning.fit import fit_result, save_fit
 
 DT = 0.1
-X = Box([0.0, 0.0, -np.pi, 0.0], [10.0, 10.0, np.pi, 1.0])
+# theta in [-pi/2, 3pi/2]: the net is not periodic, so X's theta faces are walls the guard's boxes must keep
+# off; the map's route heads east, north and then west, and west (pi) must lie inside, not on a face
+X = Box([0.0, 0.0, -0.5 * np.pi, 0.0], [10.0, 10.0, 1.5 * np.pi, 1.0])
 U = Box([-1.0, -1.0], [1.0, 1.0])
 
 

@@ -253,3 +253,31 @@ def test_a_stalled_run_replans_from_its_estimate_and_arrives():
     assert tr.tracking_error.size == tr.steps
     stuck = track(p, bad, seed=0, max_steps=300)
     assert stuck.status != RunStatus.REACHED and not stuck.replans
+
+
+def test_a_run_off_its_path_replans_after_drift_steps():
+    # drift_distance is half the path's clearance.  A true system pushed 15 cm a step across the path (outside
+    # the model: box escapes, which this test does not look at) leaves it faster than the 1 m/s top speed brings it
+    # back; once the box centre has stayed farther than drift_distance from the path for drift_steps steps in a
+    # row, the loop replans, and again drift_steps later while it stays off; with drift_distance 0 it never does
+    # (stall_steps is out of reach: the test can fail both ways)
+    import dataclasses
+
+    p = make_platform(load_scenario(DI), horizon=1)
+    assert p.policy.drift_distance == pytest.approx(0.5 * p.plan_settings().clearance)
+    true_step = p.truth.step
+    p.truth.step = lambda x, u: true_step(x, u) + np.array([0.0, 0.15, 0.0, 0.0])
+    path = np.array([[1.0 + 0.02 * i, 2.0, 0.0, 0.0] for i in range(1, 200)])
+    calls = []
+
+    def replan(x, i):
+        calls.append(i)
+        return None   # a failed replan keeps the old path
+
+    tr = track(p, path, seed=0, max_steps=60, replan=replan, stall_steps=10_000)
+    n = p.policy.drift_steps
+    off = np.flatnonzero(tr.tracking_error > p.policy.drift_distance + 0.05)
+    assert len(tr.replans) >= 2 and calls[:2] == [1, 2] and tr.replans[1] - tr.replans[0] == n
+    assert off.size and n <= tr.replans[0] <= off[0] + n + 1
+    p.policy = dataclasses.replace(p.policy, drift_distance=0.0)
+    assert not track(p, path, seed=0, max_steps=60, replan=replan, stall_steps=10_000).replans

@@ -46,12 +46,17 @@ class WaypointPolicy:
     target_distance: aim at the first waypoint at least this far (l2, in the plane) from the last box's
     centre, a pure-pursuit look-ahead (0: the current waypoint).
     goal_tolerance: the run ends when the goal lies within this l1 distance of the box's plane projection.
+    drift_distance: the closed loop replans when the certified box's centre has stayed farther than this (l2, in
+    the plane) from the path it tracks for ``drift_steps`` steps: the path's clearance no longer covers the
+    robot (0: never).
     """
 
     lookahead: int = 1
     pop_tolerance: float | np.ndarray = 0.0
     target_distance: float = 0.0
     goal_tolerance: float = 0.0
+    drift_distance: float = 0.0
+    drift_steps: int = 10
 
 
 @dataclass(frozen=True)

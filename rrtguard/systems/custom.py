@@ -164,7 +164,10 @@ class CustomPlatform(Platform):
             raise ValueError(f"{scenario.path or '<map>'}: [task] goal_state tolerance: {e:g} for state {d} is below "
                              f"its eps_x ({eps_x[d]:g}), the least half-width of a certified box, so no run could "
                              f"reach the goal")
-        return WaypointPolicy(lookahead=10, pop_tolerance=pop, goal_tolerance=tol)
+        # off the path by half its clearance (the stopping distance), the path no longer keeps room to brake
+        # for the robot: a nonholonomic system pushed sideways cannot steer back onto it within a horizon
+        return WaypointPolicy(lookahead=10, pop_tolerance=pop, goal_tolerance=tol,
+                              drift_distance=0.5 * float(settings.clearance))
 
     # -- the model -------------------------------------------------------------------------------
     @classmethod
