@@ -225,10 +225,10 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
     certified control (``short_steps``) instead of solving the full N-step MILP (``_guarded_control``).
     ``replan(x, i) -> PlanResult`` (the i-th replan from the estimate x, the last certified box's centre): called
     when no waypoint was popped for ``stall_steps`` steps (the goal waypoint included: a car that missed the goal
-    by a hair, a unicycle stopped facing away from it), or when the certified box's centre stayed farther than the
-    platform's ``policy.drift_distance`` from the path it tracks for ``policy.drift_steps`` steps (custom systems: half the
-    path's clearance; a unicycle pushed sideways off its path cannot steer back within a horizon), at most
-    ``max_replans`` times; the loop then tracks the new path (a failed replan keeps the old one).  Safety never
+    by a hair, a unicycle stopped facing away from it), or when the certified box's centre stayed farther than
+    the platform's ``policy.drift_distance`` from the path it tracks for ``policy.drift_steps`` steps in a row
+    (custom systems: half the path's clearance; a unicycle pushed sideways off its path cannot steer back within
+    a horizon), at most ``max_replans`` times; the loop then tracks the new path (a failed replan keeps the old one).  Safety never
     depends on it: it only moves the reference.
 
     ``disturbance``: ``uniform`` or ``corners`` (see ``systems.draw_disturbance``), or ``adversarial`` with an
@@ -254,7 +254,7 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
     policy = getattr(platform, "policy", None)
     drift_d = float(getattr(policy, "drift_distance", 0.0) or 0.0)
     drift_n, off_path = int(getattr(policy, "drift_steps", 10)), 0   # steps in a row farther than drift_d
-    path_plane = (0, None)   # (number of segments, the last segment's plane polyline), computed once per segment
+    line = platform.plane_point(segments[-1][1])   # the plane polyline of the path being tracked
     x = np.asarray(sc.start, float).copy()
     prior: Box | None = None
     truth = platform.truth   # the simulator's side: true step, collisions, clearance (never the guard's input)
@@ -315,9 +315,7 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
             waypoints.append(platform.goal_waypoint(x_ref[0]))
         n_left = len(waypoints)
         if drift_d > 0:   # the tracking error of this step's box centre, against the path being tracked
-            if path_plane[0] != len(segments):
-                path_plane = (len(segments), platform.plane_point(segments[-1][1]))
-            err = float(polyline_distance(platform.plane_point(box.center)[None], path_plane[1])[0])
+            err = float(polyline_distance(platform.plane_point(box.center)[None], line)[0])
             off_path = off_path + 1 if err > drift_d else 0
         stalled = k - last_pop >= stall_steps or (drift_d > 0 and off_path >= drift_n)
         if replan is not None and stalled and len(res.replans) < max_replans:
@@ -330,6 +328,7 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
                 controls = None if controls is None else np.asarray(new.reference_controls, dtype=np.float64)
                 tail = None
                 segments.append((k + 1, np.vstack([box.center[None], np.asarray(new.reference, float)])))
+                line = platform.plane_point(segments[-1][1])
     else:
         res.message = f"step limit {max_steps} reached with {len(waypoints)} waypoints left"
     if res.records:   # each step against the path it was tracking
