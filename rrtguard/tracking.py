@@ -228,8 +228,8 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
     by a hair, a unicycle stopped facing away from it), or when the certified box's centre stayed farther than
     the platform's ``policy.drift_distance`` from the path it tracks for ``policy.drift_steps`` steps in a row
     (custom systems: half the path's clearance; a unicycle pushed sideways off its path cannot steer back within
-    a horizon), at most ``max_replans`` times; the loop then tracks the new path (a failed replan keeps the old one).  Safety never
-    depends on it: it only moves the reference.
+    a horizon), at most ``max_replans`` times; the loop then tracks the new path (a failed replan keeps the old
+    one).  Safety never depends on it: it only moves the reference.
 
     ``disturbance``: ``uniform`` or ``corners`` (see ``systems.draw_disturbance``), or ``adversarial`` with an
     ``adversary`` object (``rrtguard.adversary``).  ``retries``: re-measurements after the guard finds no
