@@ -281,3 +281,39 @@ def test_a_run_off_its_path_replans_after_drift_steps():
     assert off.size and n <= tr.replans[0] <= off[0] + n + 1
     p.policy = dataclasses.replace(p.policy, drift_distance=0.0)
     assert not track(p, path, seed=0, max_steps=60, replan=replan, stall_steps=10_000).replans
+
+
+def test_a_start_inside_the_clearance_band_plans_at_its_own_room():
+    # a replan from where the robot was pushed, 0.2 m from the first wall (the clearance is larger): at the full
+    # clearance no node could leave the start; the tree keeps 0.9 of the start's room instead, every node of the
+    # path at least that far (l_inf, in the plane) from every obstacle and X's border
+    from rrtguard.planning.rrt import SafeSet
+
+    sc = load_scenario(DI)
+    p = make_platform(sc)
+    c = p.plan_settings().clearance
+    start = np.array([3.6, 3.0, 0.0, 0.0])
+    room = SafeSet(sc.state_box, sc.obstacles).room(start)
+    assert room == pytest.approx(0.2) and room < c
+    r = p.plan(seed=0, start=start, max_nodes=20_000, time_limit=120.0)
+    assert r.solved and r.settings["clearance"] == pytest.approx(0.9 * room)
+    rooms = [SafeSet(sc.state_box, sc.obstacles).room(x) for x in r.nodes[r.path[1:-1]]]
+    assert min(rooms) >= 0.9 * room - 1e-12
+    far = np.array([2.0, 3.0, 0.0, 0.0])                                   # room 1.8 > c: the full clearance
+    assert SafeSet(sc.state_box, sc.obstacles).room(far) == pytest.approx(1.8)
+    assert p.plan(seed=0, start=far, max_nodes=20_000, time_limit=120.0).settings["clearance"] == c
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.01, 1.5))
+def test_room_is_the_clearance_at_which_a_state_leaves_the_safe_set(seed, c):
+    from rrtguard.planning.rrt import SafeSet
+
+    sc = load_scenario(DI)
+    x = sc.state_box.sample(np.random.default_rng(seed), 1)[0]
+    # plane obstacles, and full-state ones (a wall only for v_x >= 0: x misses it when moving left)
+    full = [Box(np.r_[o.lower, 0.0, -1.0], np.r_[o.upper, 1.0, 1.0]) for o in sc.obstacles]
+    for obs in (sc.obstacles, full):
+        room = SafeSet(sc.state_box, obs).room(x)
+        if abs(room - c) > 1e-9:   # off the boundary itself
+            assert bool(SafeSet(sc.state_box, obs, c).contains(x)) == (room > c)

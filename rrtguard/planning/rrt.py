@@ -19,6 +19,7 @@ waypoint; for the car, the whole body keeps it (through ``rrtguard.body.guard_ob
 from __future__ import annotations
 
 from collections.abc import Callable
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -133,6 +134,21 @@ class SafeSet:
             idx = np.flatnonzero(flat)
             flat[idx] = np.asarray(self.state_filter(pts[idx]), dtype=bool).reshape(-1)
         return bool(out) if out.ndim == 0 else out
+
+    def room(self, x) -> float:
+        """The largest clearance at which the state x would still be in this set (its state filter aside): the
+        l_inf distance in the plane from x to X's border and to every obstacle (negative inside one)."""
+        x = np.asarray(x, dtype=np.float64)
+        c, P = self.clearance, self.plane
+        r = float(np.min(np.r_[x[P] - (self.lower[P] - c), (self.upper[P] + c) - x[P]]))
+        if len(self.obs_lo):
+            on_plane = np.isin(self.dims, P)
+            grow = np.where(on_plane, c, 0.0)
+            gap = np.maximum(self.obs_lo + grow - x[self.dims], x[self.dims] - (self.obs_hi - grow))
+            # an obstacle x misses in another state dimension is no hazard; else its l_inf plane distance
+            d = np.where(np.any((gap > 0) & ~on_plane, axis=1), np.inf, np.max(np.where(on_plane, gap, -np.inf), 1))
+            r = min(r, float(np.min(d)))
+        return r
 
     def contains_point(self, x) -> bool:
         """``contains`` for one point, in plain Python (the planner's hot path)."""
@@ -515,6 +531,11 @@ def plan(scenario: Scenario, model: ReluMLP, settings: PlannerSettings | None = 
     P = tuple(scenario.plane)
     full = any(f is not None for f in scenario.full_obstacles)
     obstacles = scenario.state_obstacles() if full else scenario.obstacles
+    room = SafeSet(scenario.state_box, obstacles, plane=P).room(scenario.start)
+    if 0 < room < st.clearance:
+        # a start inside the clearance band (a replan from where the robot was pushed, near a wall): no node could
+        # leave it at the full clearance, so this tree keeps 0.9 of the start's own room instead
+        st = dataclasses.replace(st, clearance=0.9 * room)
     safe = SafeSet(scenario.state_box, obstacles, st.clearance, state_filter, plane=P)
     if np.any(safe.lower > safe.upper):
         raise PlanningError(f"clearance {st.clearance} leaves no room inside the state box {scenario.state_box}")
