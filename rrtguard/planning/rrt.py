@@ -18,8 +18,8 @@ waypoint; for the car, the whole body keeps it (through ``rrtguard.body.guard_ob
 """
 from __future__ import annotations
 
-from collections.abc import Callable
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
