@@ -276,7 +276,7 @@ def horizon_table(cases, horizons, n_steps, time_limit, cold_hint="repeat"):
           f"region {LOOP_TRUST} of U around the shifted plan, full MILP when it fails)")
     print("  (trust tiers: the phase LP (control/phase_lp.py), the region's MILP with the hint's binaries fixed, the")
     print("  region's MILP, the full MILP; lp = steps the phase LP served, fallbk = steps the full MILP served;")
-    print("  where the interval boxes blow up, the symbolic LP (control/symbolic_lp.py) before them all)")
+    print("  where the phase LP fails and the interval boxes blow up, the symbolic LP (control/symbolic_lp.py) first)")
     print(f"{'case':<10} {'N':>3} {'full med':>8} {'p90':>8} {'max':>8} {'bin':>4}  "
           f"{'trust med':>9} {'p90':>8} {'max':>8} {'bin':>4} {'lp':>4} {'fallbk':>6} {'gap med':>9} {'gap max':>9}  "
           f"statuses")

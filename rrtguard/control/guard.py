@@ -160,7 +160,7 @@ class SafetyGuard:
         #: loop keeps None: on the unicycle the declined MILPs were the plans that arrived (README, inertia)
         self.region_binaries_max: int | None = None
         self._phase_solver = None
-        #: at N > 1, where the hint's interval boxes blow up: first the LP on the symbolic chain's boxes
+        #: at N > 1, when the phase LP gives no certified plan: the LP on the symbolic chain's boxes (``symbolic_lp``)
         self.symbolic_lp = True
         self._make_backend(self.n_slots)
         # horizon 1, one or two controls: the exact vertex enumeration first, the MILP when it does not apply
@@ -340,10 +340,9 @@ class SafetyGuard:
         trust: with a hint, a fraction of U's width per control dimension (or one for all; default the
         guard's ``trust``): first the step restricted to u_i in hint_i +- trust (U_hi - U_lo) (``trust``:
         much faster at long horizons, but a restriction that can miss the optimum; its result says so in
-        ``message``) -- where the hint's interval boxes blow up, first the LP on the symbolic chain's boxes
-        (``symbolic_lp``; with ``symbolic_lp``: the interval tiers' boxes are the blown-up ones there); then
-        the LP of the hint's phases and faces (``phase_lp``; with ``trust_lp``), else the region's MILP --
-        then the full MILP when that gives no certified control.
+        ``message``) -- the LP of the hint's phases and faces (``phase_lp``; with ``trust_lp``), then where
+        the hint's interval boxes blow up the LP on the symbolic chain's boxes (``symbolic_lp``; with
+        ``symbolic_lp``), else the region's MILP -- then the full MILP when that gives no certified control.
         Without ``trust`` the hint is only a MIP start (when ``mip_start`` is set; off by default, it was
         measured slower).
         full: False skips that full MILP (seconds at long horizons) and returns the trust region's failure,
@@ -365,13 +364,13 @@ class SafetyGuard:
         H = plan_hint(hint, self.horizon, self.control_box, "guard.solve: hint")
         d = self.trust if trust is None else self._trust_width(trust, "guard.solve: trust")
         if d is not None:
-            if self.symbolic_lp and self.horizon > 1:  # only where the interval chain blew up (its gate)
-                rs = self._run_symbolic_lp(t0, meas, x_refs, H, d)
-                if rs is not None:
-                    return rs
             regions = control_regions(self.control_box, self.eps_u, H, d)
-            if self.trust_lp:  # the LP of the hint's phases and faces (``phase_lp``, ``trust.fix_to_hint``)
+            if self.trust_lp:  # the LP of the hint's phases and faces first (``phase_lp``, ``trust.fix_to_hint``)
                 decided, r = self._run_phase_lp(t0, meas, x_refs, H, regions)
+                if self.symbolic_lp and self.horizon > 1 and (r is None or not r.ok):
+                    rs = self._run_symbolic_lp(t0, meas, x_refs, H, d)
+                    if rs is not None:
+                        return rs
                 if not decided:  # an obstacle the plan does not decide: the MILP with the other binaries fixed
                     r = self._run(t0, meas, x_refs, None, H, regions, fix=True)
                 if r.ok:
