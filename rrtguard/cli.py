@@ -436,11 +436,12 @@ def build_parser() -> argparse.ArgumentParser:
     pt = sub.add_parser("plan-and-track", help="plan a reference path on a map and track it with the safety guard",
                         description="Plan a reference path on MAP with the reachability-guided RRT (Dijkstra picks the "
                         "l1-shortest path in the tree), then track it in closed loop: each step the MILP guard picks "
-                        "the control whose certified next-state box is safe and closest to the waypoint. Writes "
-                        "summary.json, trace.json, plan.json, model.npz, plan.png and track.png to DIR. Exit code 0 "
-                        "when the goal is reached, 1 when the run is stuck, hits the step limit or cannot plan, "
-                        "2 on bad "
-                        "input, 3 when the guard failed (status error: a bug, reported as such).")
+                        "the control whose certified next-state box is safe and closest to the waypoint (the guard "
+                        "certifies every control; the loop replans from its estimate, at most 6 times, when no "
+                        "waypoint was reached for 50 steps or, for custom systems, when it drifted off the path). "
+                        "Writes summary.json, trace.json, plan.json, model.npz, plan.png and track.png to DIR. Exit "
+                        "code 0 when the goal is reached, 1 when the run is stuck, hits the step limit or cannot "
+                        "plan, 2 on bad input, 3 when the guard failed (status error: a bug, reported as such).")
     pt.add_argument("map", help="TOML map file (see maps/robot_maze.toml)")
     pt.add_argument("--out", default="runs/latest", metavar="DIR", help="output folder (default: runs/latest)")
     pt.add_argument("--seed", type=int, default=0, help="seed of the planner and the disturbances (default 0)")
