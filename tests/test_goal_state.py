@@ -38,7 +38,7 @@ def test_the_double_integrators_rest_is_stopped_and_a_fixed_point_of_its_net(px,
 
 
 @settings(max_examples=15, deadline=None)
-@given(st.floats(-3.0, 3.0), st.floats(0.0, 1.0))
+@given(st.floats(-1.5, 4.6), st.floats(0.0, 1.0))   # headings inside the map's X, theta in [-pi/2, 3 pi/2]
 def test_the_unicycles_rest_keeps_its_heading_and_stops(theta, v):
     # the fitted net: at speed 0 the heading moves nothing (within the net's noise), so it keeps the last one
     p = _platform(UNI)

@@ -18,7 +18,6 @@ waypoint; for the car, the whole body keeps it (through ``rrtguard.body.guard_ob
 """
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -512,6 +511,13 @@ class ReachTree:
         return hit
 
 
+def start_room(scenario: Scenario) -> float:
+    """``SafeSet.room`` of the scenario's start among the obstacles the planner keeps clear of."""
+    full = any(f is not None for f in scenario.full_obstacles)
+    obstacles = scenario.state_obstacles() if full else scenario.obstacles
+    return SafeSet(scenario.state_box, obstacles, plane=tuple(scenario.plane)).room(scenario.start)
+
+
 def plan(scenario: Scenario, model: ReluMLP, settings: PlannerSettings | None = None, *, seed: int = 0,
          progress: Callable[[int, float], None] | None = None,
          state_filter: Callable[[np.ndarray], np.ndarray] | None = None) -> PlanResult:
@@ -531,11 +537,6 @@ def plan(scenario: Scenario, model: ReluMLP, settings: PlannerSettings | None = 
     P = tuple(scenario.plane)
     full = any(f is not None for f in scenario.full_obstacles)
     obstacles = scenario.state_obstacles() if full else scenario.obstacles
-    room = SafeSet(scenario.state_box, obstacles, plane=P).room(scenario.start)
-    if 0 < room < st.clearance:
-        # a start inside the clearance band (a replan from where the robot was pushed, near a wall): no node could
-        # leave it at the full clearance, so this tree keeps 0.9 of the start's own room instead
-        st = dataclasses.replace(st, clearance=0.9 * room)
     safe = SafeSet(scenario.state_box, obstacles, st.clearance, state_filter, plane=P)
     if np.any(safe.lower > safe.upper):
         raise PlanningError(f"clearance {st.clearance} leaves no room inside the state box {scenario.state_box}")

@@ -245,16 +245,23 @@ class Platform:
 
     def plan(self, seed: int = 0, progress=None, start=None, **overrides):
         """The reachability-guided RRT with ``plan_settings(**overrides)``, from ``start`` (a state; default the
-        scenario's: the closed loop replans from its estimate, ``tracking.track``)."""
+        scenario's: the closed loop replans from its estimate, ``tracking.track``).  A ``start`` closer than the
+        clearance to an obstacle or X's border plans at 0.9 of its own room (``planning.rrt.start_room``); the
+        scenario's own start keeps the clearance (too large a one is the map's error, said as such)."""
         import dataclasses
 
-        from ..planning.rrt import plan
+        from ..planning.rrt import plan, start_room
 
         scenario = self.scenario
+        settings = self.plan_settings(**overrides)
         if start is not None:
             scenario = dataclasses.replace(scenario, start=self.scenario.state_box.clip_point(
                 np.asarray(start, dtype=np.float64)))
-        settings = self.plan_settings(**overrides)
+            room = start_room(scenario)
+            if 0 < room < settings.clearance:
+                # a replan from inside the clearance band (the robot was pushed near a wall): no node could
+                # leave that start at the full clearance, so this tree keeps 0.9 of the start's own room
+                settings = dataclasses.replace(settings, clearance=0.9 * room)
         filt, C = self.planner_filter() if settings.body else None, self.invariant
         if C is not None:  # tree nodes inside the invariant set: the guard can hold every one of them
             filt = C.contains if filt is None else (lambda x, f=filt: np.asarray(f(x), bool) & C.contains(x))
