@@ -210,31 +210,3 @@ def test_a_region_milp_over_the_binary_limit_is_declined_unsolved(seed):
     assert again.status == free.status
     if free.status == "optimal":
         assert _close(again.objective, free.objective)
-
-
-@settings(max_examples=25, **SETTINGS)
-@given(seed=st.integers(0, 10**6), N=st.sampled_from([2, 3]), backend=st.sampled_from(["highs", "bnb"]))
-def test_a_region_gap_stops_within_it_and_leaves_the_full_milp_exact(seed, N, backend):
-    """``region_gap``: the trust region's MILP may stop within that relative gap of its own optimum (the same
-    status, a certified plan, an objective between the region's optimum and that plus the gap); the full MILP
-    (no hint) stays exact whatever the gap."""
-    p = random_problem(seed, 2, (4, 3), 2)
-    hint = np.random.default_rng(seed).uniform(-1, 1, (N, 2))
-    g = make_guard(p, horizon=N, backend=backend)
-    g.trust_lp = False   # the region's MILP itself, not the LP tier before it
-    exact = g.solve(p["y"], p["eps_y"], p["x_ref"], hint=hint, trust=0.3, full=False)
-    full0 = g.solve(p["y"], p["eps_y"], p["x_ref"])
-    g.region_gap = 0.2
-    gaps, solve = [], g._backend.solve
-    g._backend.solve = lambda d, hint=None: gaps.append(d.rel_gap) or solve(d, hint)
-    gapped = g.solve(p["y"], p["eps_y"], p["x_ref"], hint=hint, trust=0.3, full=False)
-    n_region = len(gaps)
-    full1 = g.solve(p["y"], p["eps_y"], p["x_ref"])
-    assert set(gaps[:n_region]) <= {0.2} and set(gaps[n_region:]) <= {0.0}   # the region's MILP only
-    assert gapped.status == exact.status and full1.status == full0.status
-    if gapped.ok:
-        _check_sound(p, gapped, np.random.default_rng(seed))
-        tol = 1e-6 * max(1.0, abs(exact.objective))
-        assert exact.objective - tol <= gapped.objective <= exact.objective + 0.2 * abs(gapped.objective) + tol
-    if full0.ok:
-        assert _close(full1.objective, full0.objective)

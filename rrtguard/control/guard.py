@@ -159,9 +159,6 @@ class SafetyGuard:
         #: solved (seconds at N = 10), for a caller with cheaper fallbacks; None (default): no limit.  The closed
         #: loop keeps None: on the unicycle the declined MILPs were the plans that arrived (README, inertia)
         self.region_binaries_max: int | None = None
-        #: the relative MIP gap at which a trust region's MILP may stop (0: solved to optimality).  The region is
-        #: a restriction already (its optimum is not the step's); its plan is certified like any other
-        self.region_gap = 0.0
         self._phase_solver = None
         #: at N > 1, when the phase LP gives no certified plan: the LP on the symbolic chain's boxes (``symbolic_lp``)
         self.symbolic_lp = True
@@ -554,8 +551,6 @@ class SafetyGuard:
                     point = hint_point(self.model, meas.lower, meas.upper, np.clip(hint, regions[0], regions[1]),
                                        U.lower, U.upper, self.eps_u, self.eps_x)
                     data = fix_to_hint(data, step.stages, point)[0]
-                if self.region_gap > 0:
-                    data = dataclasses.replace(data, rel_gap=float(self.region_gap))
             n_bin = data.n_free_binaries()
             if regions is not None and self.region_binaries_max is not None and n_bin > self.region_binaries_max:
                 return self._fail("timeout", f"the trust region's MILP keeps {n_bin} free binaries (more than "

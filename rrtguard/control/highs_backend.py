@@ -102,7 +102,6 @@ class HighsBackend:
         for k, v in highs_options(time_limit, tol).items():
             self.h.setOptionValue(k, v)
         self._search = LEAN_SEARCH
-        self._gap = 0.0   # mip_rel_gap as set (highs_options: 0)
         self._ok = highspy.HighsModelStatus.kOptimal
         self._infeasible = (highspy.HighsModelStatus.kInfeasible,)
         self._maybe_inf = highspy.HighsModelStatus.kUnboundedOrInfeasible
@@ -116,10 +115,6 @@ class HighsBackend:
         args = (int(d.n_col), int(d.n_row), int(values.size), 2, 1, 0.0, d.c, d.col_lo, d.col_hi, d.row_lo,
                 d.row_hi, indptr[:-1].astype(np.int32), indices.astype(np.int32), values)
         search = self.fixed_search or search_options(d.n_free_binaries())
-        gap = float(d.rel_gap)
-        if gap != self._gap:   # 0 (exact) unless the model is a restriction that allows a gap
-            h.setOptionValue("mip_rel_gap", gap)
-            self._gap = gap
         if search is not self._search:
             for k, v in search.items():
                 h.setOptionValue(k, v)

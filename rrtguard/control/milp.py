@@ -57,9 +57,6 @@ class MilpData:
     sense: np.ndarray        # per row: 0 '=', 1 '<=', 2 '>='
     cols: dict = field(default_factory=dict)   # named column index arrays (u, x_lo, x_hi, ...)
     slots: list = field(default_factory=list)  # the ``Slot`` record of the builder (``layout_cache``)
-    #: the relative optimality gap a solver may stop at (0: exact); only restrictions set it (a trust region's
-    #: MILP, ``SafetyGuard.region_gap``), whose optimum is not claimed exact anyway
-    rel_gap: float = 0.0
 
     @property
     def n_row(self) -> int:

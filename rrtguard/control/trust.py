@@ -21,15 +21,12 @@ from ..boxes import Box
 from .milp import MilpData
 
 __all__ = ["plan_hint", "control_regions", "shifted_plan", "restrict_controls", "hint_point", "fix_to_hint",
-           "LOOP_TRUST", "LOOP_REGION_GAP"]
+           "LOOP_TRUST"]
 
 # The closed loop's trust region (``Platform.make_guard`` with a horizon > 1): u_i within 10 % of U's width
 # of the last plan's tail (car maze, horizons 5 and 10: 0.02 and 0.1 gave the same speed; 0.1 lets the plan
 # move further per step).
 LOOP_TRUST = 0.1
-# The closed loop's relative MIP gap for a trust region's MILP (``SafetyGuard.region_gap``): the unicycle's
-# 25-40-binary region MILPs took 1.3-8.8 s to prove optimal, 0.7-0.9 s to come within 20 %.
-LOOP_REGION_GAP = 0.2
 
 
 def shifted_plan(controls) -> np.ndarray | None:

@@ -219,24 +219,20 @@ class Platform:
         return C
 
     def make_guard(self, **kw):
-        """The ``SafetyGuard`` for this platform (keyword options pass through: encoding, backend, horizon, ...;
-        ``region_gap``, default ``LOOP_REGION_GAP`` at a horizon > 1); with the map's [guard] invariant every
-        certified box must lie in that set."""
+        """The ``SafetyGuard`` for this platform (keyword options pass through: encoding, backend, horizon, ...);
+        with the map's [guard] invariant every certified box must lie in that set."""
         from ..control.guard import SafetyGuard
-        from ..control.trust import LOOP_REGION_GAP, LOOP_TRUST
+        from ..control.trust import LOOP_TRUST
 
         sc = self.scenario
         kw.setdefault("horizon", self.horizon)
         kw.setdefault("invariant", self.invariant)
-        gap = kw.pop("region_gap", LOOP_REGION_GAP if kw["horizon"] > 1 else 0.0)
         if kw["horizon"] > 1:  # horizons: the trust region around the last plan first, solved by branch and bound
             kw.setdefault("trust", LOOP_TRUST)
             kw.setdefault("backend", "bnb")
-        guard = SafetyGuard(self.model, state_box=sc.state_box, control_box=sc.control_box, eps_x=self.eps_x,
-                            eps_u=self.eps_u, obstacles=self.guard_obstacles,
-                            encoding=kw.pop("encoding", self.encoding), weights=self.weights, **kw)
-        guard.region_gap = gap   # a region's MILP within LOOP_REGION_GAP of its optimum (a restriction anyway)
-        return guard
+        return SafetyGuard(self.model, state_box=sc.state_box, control_box=sc.control_box, eps_x=self.eps_x,
+                           eps_u=self.eps_u, obstacles=self.guard_obstacles, encoding=kw.pop("encoding", self.encoding),
+                           weights=self.weights, **kw)
 
     # -- planning ------------------------------------------------------------------------------
     def planner_filter(self) -> Callable[[np.ndarray], np.ndarray] | None:
