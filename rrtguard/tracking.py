@@ -251,9 +251,8 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
         controls = np.asarray(controls, dtype=np.float64).reshape(n_ref, sc.control_box.dim)
     segments = [(0, np.vstack([np.asarray(sc.start, float)[None], np.asarray(reference, float)]))]
     last_pop, n_left = 0, len(waypoints)
-    policy = getattr(platform, "policy", None)
-    drift_d = float(getattr(policy, "drift_distance", 0.0) or 0.0)
-    drift_n, off_path = int(getattr(policy, "drift_steps", 10)), 0   # steps in a row farther than drift_d
+    drift_d, drift_n = float(platform.policy.drift_distance), int(platform.policy.drift_steps)
+    off_path = 0   # steps in a row with the box centre farther than drift_d from the path
     line = platform.plane_point(segments[-1][1])   # the plane polyline of the path being tracked
     x = np.asarray(sc.start, float).copy()
     prior: Box | None = None

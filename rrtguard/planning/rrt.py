@@ -511,11 +511,15 @@ class ReachTree:
         return hit
 
 
+def tree_obstacles(scenario: Scenario) -> list[Box]:
+    """The obstacles the tree keeps clear of: the plane boxes, or every one in full state when any is."""
+    full = any(f is not None for f in scenario.full_obstacles)
+    return scenario.state_obstacles() if full else scenario.obstacles
+
+
 def start_room(scenario: Scenario) -> float:
     """``SafeSet.room`` of the scenario's start among the obstacles the planner keeps clear of."""
-    full = any(f is not None for f in scenario.full_obstacles)
-    obstacles = scenario.state_obstacles() if full else scenario.obstacles
-    return SafeSet(scenario.state_box, obstacles, plane=tuple(scenario.plane)).room(scenario.start)
+    return SafeSet(scenario.state_box, tree_obstacles(scenario), plane=tuple(scenario.plane)).room(scenario.start)
 
 
 def plan(scenario: Scenario, model: ReluMLP, settings: PlannerSettings | None = None, *, seed: int = 0,
@@ -535,8 +539,7 @@ def plan(scenario: Scenario, model: ReluMLP, settings: PlannerSettings | None = 
     model.check_io(n_x, n_u, where=model.name)
     st = settings if settings is not None else PlannerSettings().resolve(scenario.planner)
     P = tuple(scenario.plane)
-    full = any(f is not None for f in scenario.full_obstacles)
-    obstacles = scenario.state_obstacles() if full else scenario.obstacles
+    obstacles = tree_obstacles(scenario)
     safe = SafeSet(scenario.state_box, obstacles, st.clearance, state_filter, plane=P)
     if np.any(safe.lower > safe.upper):
         raise PlanningError(f"clearance {st.clearance} leaves no room inside the state box {scenario.state_box}")
