@@ -47,6 +47,9 @@ MAX_CELLS = 2_000_000
 MAX_ROUNDS = 24
 #: memory a computation may plan to use before it is refused (bytes; ``compute(max_bytes=)``)
 MAX_BYTES = 8 * 2**30
+#: a measurement bound counts as wider than C's eps_y only past this relative cushion (``breaks_a2``): the same
+#: bound, recomputed or read back from a file, must not count
+A2_RTOL = 1e-9
 _VERIFIED: set = set()   # digests of (set, inputs) that passed ``verify`` in this process
 
 
@@ -337,6 +340,14 @@ class InvariantSet:
     def cell_boxes(self) -> list[Box]:
         c_lo, c_hi = self.cells.bounds()
         return [Box(lo, hi) for lo, hi in zip(c_lo[self.alive], c_hi[self.alive], strict=True)]
+
+    def breaks_a2(self, eps_y) -> bool:
+        """True when the measurement bound ``eps_y`` (one number per state dimension) is wider than C's eps_y in
+        some dimension (beyond ``A2_RTOL``): the theorem's assumption A2 is not given for that step, so C's
+        promise (a certified control at every step, back in C within k steps) does not cover it.  A fact to
+        report, not an error: the guard still certifies whatever it applies."""
+        ey = as_vector(eps_y, "InvariantSet.breaks_a2: eps_y", self.dim, nonneg=True)
+        return bool(np.any(ey > self.eps_y * (1.0 + A2_RTOL)))
 
     # -- checks -----------------------------------------------------------------------------------
     def check_matches(self, where: str, model: ReluMLP, state_box: Box, control_box: Box, eps_x, eps_u,
