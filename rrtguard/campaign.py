@@ -409,6 +409,7 @@ def _stats(records: list[dict]) -> dict:
         "infeasible_steps": int(sum(r["infeasible_steps"] for r in records)),
         "deadline_steps": int(sum(r.get("deadline_steps", 0) for r in records)),
         "model_breaches": int(sum(r.get("model_breaches", 0) for r in records)),
+        "a2_broken_steps": int(sum(r.get("a2_broken_steps", 0) for r in records)),
         "min_clearance": min(clear) if clear else None,
         "tracking_error": {"mean": float(np.mean([t["mean"] for t in te])) if te else None,
                            "max": float(np.max([t["max"] for t in te])) if te else None},

@@ -256,15 +256,26 @@ def cmd_plan_and_track(args) -> int:
     kinds = [f"{n} {what}" for n, what in ((tr.fallback_steps, "steps on the shifted tail"),
                                            (tr.short_steps, "steps by the horizon-1 guard"),
                                            (tr.witness_steps, "witnesses of the invariant set started"),
+                                           (tr.a2_broken_steps, "steps measured wider than C's eps_y"),
                                            (len(tr.replans), "replans")) if n]
     steps = f" ({', '.join(kinds)})" if kinds else ""
     print(f"rrtguard: {tr.status}: {tr.message}; collisions {tr.collisions}, box escapes {tr.box_escapes}, "
           f"guard {g['median']:.2f} ms median / {g['p90']:.2f} ms p90{steps}; wrote {out}/")
+    _warn_a2(tr.a2_broken_steps)
     if tr.status == RunStatus.ERROR:
         return EXIT_ERROR
     if tr.status == RunStatus.MODEL_BREACH:
         return EXIT_BREACH
     return EXIT_OK if tr.reached_goal else EXIT_FAILED
+
+
+def _warn_a2(n: int) -> None:
+    """Steps measured with a bound wider than the invariant set's eps_y (``a2_broken_steps``): a fact, not a failure
+    (every applied control was still certified), but C's recurrence promise assumes A2 and does not cover them."""
+    if n:
+        print(f"rrtguard: warning: C's eps_y was exceeded on {n} step(s) (assumption A2): the invariant set's "
+              f"recurrence promise does not hold for them; every applied control was still certified",
+              file=sys.stderr)
 
 
 def _modes(text: str) -> list[str]:
@@ -339,6 +350,7 @@ def cmd_campaign(args) -> int:
           f"no plan {s['no_plan']}, model breach {s['model_breach']}, errors {s['error']}; collisions "
           f"{s['collisions']}, box escapes "
           f"{s['box_escapes']}; guard {gms} ms median / p99 / max; wrote {out}/")
+    _warn_a2(s["a2_broken_steps"])
     import re
     from collections import Counter
 
@@ -807,7 +819,8 @@ def _add_invariant(sub) -> None:
                     "included (default 7 for one control dimension, 3 each for more)")
     iv.add_argument("--eps-y", metavar="A,B,...", help="the fixed measurement bound C is computed for, one per state "
                     "dimension, for maps whose sensor reports eps_y per step (the car); a step whose measured box "
-                    "is wider breaks the theorem's assumption A2")
+                    "is wider breaks the theorem's assumption A2 (plan-and-track and campaign count those steps: "
+                    "a2_broken_steps)")
     iv.add_argument("--max-cells", type=int, default=2_000_000, metavar="N", help="refuse, before computing, more "
                     "cells than this (default 2,000,000)")
     iv.add_argument("--time-limit", type=float, default=600.0, metavar="S", help="seconds of witness search "

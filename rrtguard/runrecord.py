@@ -53,7 +53,7 @@ def empty_record(**fields) -> dict:
     """A run's record before (or without) tracking: status ``error`` until a caller says otherwise."""
     base = {"status": "error", "reached_goal": False, "message": "", "steps": 0, "collisions": 0, "box_escapes": 0,
             "infeasible_steps": 0, "fallback_steps": 0, "short_steps": 0, "witness_steps": 0, "deadline_steps": 0,
-            "model_breaches": 0, "replans": 0, "min_clearance": None,
+            "model_breaches": 0, "a2_broken_steps": 0, "replans": 0, "min_clearance": None,
             "guard_ms": None,
             "guard_binaries": None, "tracking_error": {"mean": None, "max": None}, "plan_s": 0.0,
             "path_waypoints": 0}
@@ -75,7 +75,8 @@ def track_fields(platform, tr) -> dict:
         "infeasible_steps": int(tr.infeasible_steps), "fallback_steps": int(tr.fallback_steps),
         "short_steps": int(tr.short_steps), "witness_steps": int(tr.witness_steps),
         "deadline_steps": int(tr.deadline_steps),
-        "model_breaches": int(tr.model_breaches), "replans": len(tr.replans),
+        "model_breaches": int(tr.model_breaches), "a2_broken_steps": int(tr.a2_broken_steps),
+        "replans": len(tr.replans),
         "replan_steps": list(tr.replans),
         "min_clearance": finite_or_none(tr.min_clearance), "clearance_of": platform.truth.clearance_of,
         "tracking_error": tr.tracking_error_stats(),
@@ -125,7 +126,7 @@ def upgrade(rec: dict) -> dict:
 
 #: the counts of a record: integers >= 0, each counted at most once per applied step except ``replans``
 _COUNTS = ("steps", "collisions", "box_escapes", "infeasible_steps", "fallback_steps", "short_steps", "witness_steps",
-           "replans")
+           "a2_broken_steps", "replans")
 _REQUIRED = ("map", "seed", "disturbance", "status", "reached_goal", "steps", "collisions", "box_escapes",
              "infeasible_steps")
 
@@ -167,8 +168,8 @@ def record_problem(rec) -> str | None:
     for k in _COUNTS:
         if k in rec and not (_is_int(rec[k]) and rec[k] >= 0):
             return f"{k} is {rec[k]!r}, expected a count (an integer >= 0)"
-    for k in ("collisions", "box_escapes"):
-        if rec[k] > rec["steps"]:
+    for k in ("collisions", "box_escapes", "a2_broken_steps"):
+        if rec.get(k, 0) > rec["steps"]:
             return f"{k} is {rec[k]} but the run made only {rec['steps']} steps"
     if "max_steps" in rec:
         if not (_is_int(rec["max_steps"]) and rec["max_steps"] >= 1):

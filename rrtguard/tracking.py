@@ -78,6 +78,7 @@ class TrackResult:
     witness_steps: int = 0           # steps that started an invariant set's witness (sequence)
     deadline_steps: int = 0          # guard calls the step's deadline cut (the answer then a fallback, or none)
     model_breaches: int = 0          # measurements that missed the box certified for them (``on_breach``)
+    a2_broken_steps: int = 0         # with an invariant set: steps measured with a bound wider than C's eps_y (A2)
     replans: list[int] = field(default_factory=list)   # the steps at which the loop replanned (``track``'s replan)
     guard_ms: list[float] = field(default_factory=list)   # wall time of every guard.solve call
     records: list[StepRecord] = field(default_factory=list)
@@ -206,6 +207,11 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
     truth left the bounds the certificate assumes, A1-A3; counted in ``model_breaches``), ``"stop"`` (default: the
     run ends with status ``model_breach``) or ``"continue"`` (that step is guarded from the measurement alone).
 
+    With an invariant set C on the guard, ``a2_broken_steps`` counts the applied steps whose measurement bound
+    was wider than C's eps_y in some dimension (``InvariantSet.breaks_a2``; the car's localization gives one per
+    step): the theorem's A2 is not given there, so C's promise does not cover them; each control is still
+    certified.
+
     ``disturbance``: ``uniform`` or ``corners`` (see ``systems.draw_disturbance``), or ``adversarial`` with an
     ``adversary`` object (``rrtguard.adversary``).  ``retries``: re-measurements after the guard finds no
     certified control, before the run ends as ``stuck``.  ``progress(k, n_waypoints_left)`` is called each step.
@@ -228,6 +234,7 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
     truth = platform.truth   # the simulator's side: true step, collisions, clearance (never the guard's input)
     res = TrackResult(min_clearance=truth.clearance(x))
     horizon = int(getattr(guard, "horizon", 1))
+    C = getattr(guard, "invariant", None)   # the set the guard keeps to (its eps_y: assumption A2), or None
     tail = None   # the remaining controls of the last applied plan (the shifted-tail fallback)
     for k in range(max_steps):
         x_ref, nominal = ref.targets(prior, horizon)
@@ -266,6 +273,7 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
         box: Box = sol.box
         res.records.append(_record(k, x, meas, x_ref, u_cmd, u_applied, box, x_next, sol, res.guard_ms[-1]))
         res.steps = k + 1
+        res.a2_broken_steps += int(C is not None and C.breaks_a2(meas.eps_y))
         res.box_escapes += int(not box.contains(x_next))
         res.collisions += int(truth.collides(x_next) or not sc.state_box.contains(x_next))
         res.min_clearance = min(res.min_clearance, truth.clearance(x_next))

@@ -38,6 +38,7 @@ def test_compute_reuse_and_track_inside_C(tmp_path):
     assert code == 0, stderr
     summary = json.loads((run / "summary.json").read_text())
     assert summary["reached_goal"] and summary["collisions"] == 0
+    assert summary["a2_broken_steps"] == 0 and "eps_y was exceeded" not in stderr   # the map's eps_y is C's
     trace = json.loads((run / "trace.json").read_text())
     assert np.all(C.contains(np.array([r["x_next"] for r in trace])))    # every true state stayed in C
     assert all(C.contains(np.array(r["box_upper"])) for r in trace)     # and so did every certified box
