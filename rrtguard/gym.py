@@ -19,7 +19,9 @@ is the shifted tail of the last one), ``exact`` (the control is eq. (mip)'s prov
 (the step's deadline cut the guard's ladder), ``breach`` (the measurement missed the box certified for this
 state: the true system left the model's bounds eps_x, eps_y or eps_u, assumption A1-A3 of the certificate; the
 wrapper counts them in ``breaches``; with ``use_prior`` such a step has no certified control and goes to
-``on_infeasible``).
+``on_infeasible``), ``a2_broken`` (the guard keeps to an invariant set C and this step's eps_y is wider than C's
+eps_y in some dimension, ``InvariantSet.breaks_a2``: the theorem's assumption A2 is not given, so C's promise of a
+certified control at every step does not cover it; counted in ``a2_broken_steps``, always False without C).
 
 Hints: the remaining controls of the last applied plan are handed to ``guard.filter`` as its hint, so the
 guard's ladder searches the trust region around them first (when the guard has one) and, with a horizon N > 1,
@@ -127,6 +129,7 @@ class SafetyFilterWrapper(gym.Wrapper):
         self.deadline = deadline
         self._tail = None   # the remaining controls of the last applied plan (the shifted-tail fallback)
         self.breaches = 0   # measurements that missed the box certified for them (``info["rrtguard"]["breach"]``)
+        self.a2_broken_steps = 0   # steps whose eps_y exceeded the guard's invariant set's (``["a2_broken"]``)
 
     def reset(self, **kw):
         obs, info = self.env.reset(**kw)
@@ -155,6 +158,9 @@ class SafetyFilterWrapper(gym.Wrapper):
             kw["deadline"] = self.deadline
         breach = self._prior is not None and X is not None and MeasuredSet(y, ey, X, self._prior).missed_prior
         self.breaches += int(breach)
+        C = getattr(self.guard, "invariant", None)
+        a2_broken = C is not None and C.breaks_a2(ey)
+        self.a2_broken_steps += int(a2_broken)
         res = self.guard.filter(y, ey, u_nom, **kw)
         tier = str(getattr(res, "tier", ""))
         tail = bool(res.ok and tier == TAIL)
@@ -180,7 +186,7 @@ class SafetyFilterWrapper(gym.Wrapper):
                 "box_lower": None if box is None else box.lower, "box_upper": None if box is None else box.upper,
                 "ms": ms, "controls": None if plan is None else np.asarray(plan), "tail": tail, "tier": tier,
                 "exact": bool(getattr(res, "exact", False)), "deadline": bool(getattr(res, "deadline", False)),
-                "breach": bool(breach)}
+                "breach": bool(breach), "a2_broken": bool(a2_broken)}
         return u, info
 
     def step(self, action):
