@@ -38,7 +38,12 @@ from ..boxes import Box
 from .invariant_cells import Cells, Counter
 from .invariant_image import Images
 
-__all__ = ["Recursion", "Witnesses", "control_grid", "estimate", "free_leaves", "measured_hulls"]
+__all__ = ["HULLS", "Recursion", "Witnesses", "control_grid", "cut_hulls", "estimate", "free_leaves",
+           "measured_hulls"]
+
+#: what a cell's witness chain starts from: "measured" -- Y^(c), every measured box meeting c; "in C" -- the hull
+#: of Y^(c) cap C, the part of it where the true state can be once it is known to be in C (``cut_hulls``)
+HULLS = ("measured", "in C")
 
 _BATCH = 4096          # cells searched at once (bounds the chain arrays: batch x (m - 1) rows x n x 8 bytes x k)
 
@@ -56,7 +61,9 @@ def control_grid(control_box: Box, per_dim) -> np.ndarray:
 @dataclass
 class Witnesses:
     """Per leaf: the family member (a, t, b) and its return step j (-1 where none): grid control a for the first
-    min(j, t) steps, then b.  ``lo``, ``hi``: (n, N) the last box B_j of the chain (for re-checks)."""
+    min(j, t) steps, then b.  ``lo``, ``hi``: (n, N) the last box B_j of the chain (for re-checks); ``slo``,
+    ``shi``: the box the chain started from (with hulls "in C" it changes with C: a witness holds while the
+    current hull lies inside it)."""
 
     a: np.ndarray
     t: np.ndarray
@@ -64,15 +71,18 @@ class Witnesses:
     j: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
+    slo: np.ndarray
+    shi: np.ndarray
 
     @classmethod
     def empty(cls, n_leaves: int, n_x: int) -> Witnesses:
         z = np.full(n_leaves, -1, np.int16)
-        return cls(z.copy(), z.copy(), z.copy(), z.copy(), np.full((n_x, n_leaves), np.nan),
-                   np.full((n_x, n_leaves), np.nan))
+        nan = lambda: np.full((n_x, n_leaves), np.nan)
+        return cls(z.copy(), z.copy(), z.copy(), z.copy(), nan(), nan(), nan(), nan())
 
     def take(self, idx) -> Witnesses:
-        return Witnesses(self.a[idx], self.t[idx], self.b[idx], self.j[idx], self.lo[:, idx], self.hi[:, idx])
+        return Witnesses(self.a[idx], self.t[idx], self.b[idx], self.j[idx], self.lo[:, idx], self.hi[:, idx],
+                         self.slo[:, idx], self.shi[:, idx])
 
     def sequences(self, u_grid: np.ndarray, ids) -> list[np.ndarray]:
         """The witness control sequences ((j, n_u) each) of the leaves ``ids``."""
@@ -113,6 +123,44 @@ def measured_hulls(cells: Cells, eps_y: np.ndarray) -> tuple[np.ndarray, np.ndar
     return ylo.T.copy(), yhi.T.copy()
 
 
+def cut_hulls(cells: Cells, removed: Counter, ylo: np.ndarray, yhi: np.ndarray, ids: np.ndarray):
+    """H(c) = the box hull of Y^(c) cap C for the leaves ``ids`` of C ((n, len(ids)) each; ``ylo``, ``yhi``:
+    Y^(c) of those leaves, ``removed``: the fine cells not in C).
+
+    The guard's input box is [y -+ eps_y] cap its prior; at a step whose prior lies in C (every step after a
+    one-step return, the end of a k-step tail, and -- the extra assumption -- the first step, whose measured box
+    must lie in C) it lies in Y^(c) cap C for the cell c of the state.  Beyond c's lower
+    face in dimension d, Y^(c) holds a point of C only if a fine cell of C there meets it: where none does, H's
+    lower end in d is c's own face, else Y^'s end (an over-approximation of the exact hull, so sound).  Periodic
+    dims keep Y^.  At C's boundary this removes the 2 eps_y by which Y^ sticks out of C -- what erodes a set
+    whose noise exceeds what one step of control corrects (README, lever 6)."""
+    lo, hi = ylo.copy(), yhi.copy()
+    if ids.size == 0:
+        return lo, hi
+    first, stop = cells.fine_blocks(ids)
+    c_lo, c_hi = cells.bounds(ids)
+    a, b = cells.ranges(ylo, yhi)
+    for d in range(cells.n):
+        if d in cells.periodic:
+            continue
+        for side in (0, 1):
+            sa, sb = a.copy(), b.copy()
+            if side == 0:   # the fine cells of Y^ below c's lower face
+                sb[d] = first[:, d] - 1
+            else:
+                sa[d] = stop[:, d]
+            size = np.prod(np.maximum(sb - sa + 1, 0), axis=0)
+            reach = size > 0
+            if reach.any():
+                r = np.flatnonzero(reach)
+                reach[r] = removed.count(sa[:, r], sb[:, r]) < size[r]   # some fine cell there is in C
+            if side == 0:
+                lo[d] = np.where(reach, lo[d], np.maximum(lo[d], c_lo[:, d]))
+            else:
+                hi[d] = np.where(reach, hi[d], np.minimum(hi[d], c_hi[:, d]))
+    return lo, hi
+
+
 def free_leaves(cells: Cells, obs_lo: np.ndarray, obs_hi: np.ndarray) -> np.ndarray:
     """(N,) True for the leaves whose closed cell meets no closed obstacle."""
     lo, hi = cells.bounds()
@@ -142,7 +190,10 @@ class Recursion:
     control a each cell's search is at.  ``run()`` iterates to the fixed point."""
 
     def __init__(self, images: Images, cells: Cells, eps_y, obs_lo, obs_hi, u_grid, steps: int, s: float,
-                 bar=None, max_iter: int | None = None, deadline: float | None = None):
+                 bar=None, max_iter: int | None = None, deadline: float | None = None, hull: str = "measured"):
+        if hull not in HULLS:
+            raise ValueError(f"hull must be one of {HULLS}, got {hull!r}")
+        self.hull = hull
         self.img, self.eps_y, self.obs_lo, self.obs_hi = images, np.asarray(eps_y, float), obs_lo, obs_hi
         self.u_grid, self.k, self.s, self.bar = u_grid, int(steps), float(s), bar
         self.iterations, self.max_iter, self.stopped = 0, max_iter, False
@@ -157,7 +208,8 @@ class Recursion:
         self.cells, self.alive, self.wit = cells, alive.copy(), wit
         self.group = np.zeros(len(cells), np.int64)   # the next grid control a to try
         self.seen = np.zeros(len(cells), bool)        # in C at the last refinement round (``grow``)
-        self.ylo, self.yhi = measured_hulls(cells, self.eps_y)
+        self.y0lo, self.y0hi = measured_hulls(cells, self.eps_y)   # Y^(c)
+        self.ylo, self.yhi = self.y0lo.copy(), self.y0hi.copy()      # what a search starts from (``_cut``)
         self._obs_counter = None
 
     # -- the fixed point ------------------------------------------------------------------------------
@@ -169,6 +221,8 @@ class Recursion:
                 return
             self.iterations += 1
             counter = Counter(self.cells.paint(~self.alive), self.cells.periodic)
+            if self.hull == "in C":
+                self._cut(counter)
             has = self.alive & (self.wit.j >= 1)
             if has.any():   # witnesses whose last box now comes near a removed cell: search again
                 ids = np.flatnonzero(has)
@@ -180,6 +234,19 @@ class Recursion:
             for start in range(0, need.size, _BATCH):
                 self._search(need[start:start + _BATCH], counter)
             self._tick()
+
+    def _cut(self, counter: Counter) -> None:
+        """Hulls "in C": every leaf of C starts from H(c) = hull(Y^(c) cap C) for the current C (``cut_hulls``).
+        C shrinks within a fixed point, so H only shrinks there and a witness stays valid; after a refinement C
+        has grown, and a witness whose start box no longer holds H is searched again from the first group."""
+        ids = np.flatnonzero(self.alive)
+        lo, hi = cut_hulls(self.cells, counter, self.y0lo[:, ids], self.y0hi[:, ids], ids)
+        self.ylo[:, ids], self.yhi[:, ids] = lo, hi
+        w = self.wit
+        has = w.j[ids] >= 1
+        out = has & (np.any(lo < w.slo[:, ids], axis=0) | np.any(hi > w.shi[:, ids], axis=0))
+        w.j[ids[out]] = -1
+        self.group[ids[out]] = 0
 
     def drop(self, leaves: np.ndarray) -> None:
         """Take ``leaves`` out of C for good (the re-check rejected their witnesses)."""
@@ -299,6 +366,7 @@ class Recursion:
         w = self.wit
         w.a[leaf], w.t[leaf], w.b[leaf], w.j[leaf] = a, t, b, j
         w.lo[:, leaf], w.hi[:, leaf] = lo, hi
+        w.slo[:, leaf], w.shi[:, leaf] = self.ylo[:, leaf], self.yhi[:, leaf]
 
     # -- refinement -------------------------------------------------------------------------------------
     def grow(self, max_leaves: int, max_level: int) -> int:
