@@ -35,7 +35,7 @@ from ..boxes import Box, as_vector
 from ..model import ReluMLP
 from .invariant_cells import Cells, Counter, check_tiling, merge_boxes
 from .invariant_certify import solver_margin, stack_obstacles
-from .invariant_compute import Recursion, control_grid, estimate, free_leaves, measured_hulls
+from .invariant_compute import HULLS, Recursion, control_grid, cut_hulls, estimate, free_leaves, measured_hulls
 from .invariant_image import Images
 
 __all__ = ["InvariantSet", "fingerprints"]
@@ -124,6 +124,9 @@ class InvariantSet:
         self.separation, self.fp, self.eps_y = float(separation), dict(fp), np.asarray(eps_y, dtype=np.float64)
         self.free_volume, self.seconds, self.iterations = float(free_volume), float(seconds), int(iterations)
         self.cut = 0        # cells that left C unsearched when compute's time limit was reached
+        #: what each witness chain starts from (``invariant_compute.HULLS``): "measured" Y^(c), or "in C" the hull
+        #: of Y^(c) cap C (then the theorem also needs the first measured box inside C)
+        self.hull = "measured"
         self.options = ""   # how it was computed ("cells=..;controls=..;steps=..;levels=.."): reuse compares it
         self._complement = self._mask = None
 
@@ -132,7 +135,7 @@ class InvariantSet:
     def compute(cls, model: ReluMLP, state_box: Box, control_box: Box, eps_x, eps_u, eps_y, obstacles=(), *,
                 cells=64, controls=21, steps: int = 1, levels: int = 0, separation: float | None = None,
                 periodic=(), max_cells: int = MAX_CELLS, max_bytes: int = MAX_BYTES, progress: bool = True,
-                max_iter: int | None = None, time_limit: float | None = None) -> InvariantSet:
+                max_iter: int | None = None, time_limit: float | None = None, hull: str = "measured") -> InvariantSet:
         """The greatest set of the recursion (``invariant_compute``) on ``cells`` base cells per state dim,
         refined ``levels`` times at C's boundary, with witnesses from the family over a grid of ``controls``
         values per control dim (U's corners included) returning within ``steps`` steps (1: control invariant).
@@ -142,6 +145,9 @@ class InvariantSet:
         ``max_iter``: stop the recursion early (the set then has no guarantee and fails ``verify``; for tests).
         ``time_limit``: seconds after which cells stop searching for witnesses: a cell that needs a new one leaves C
         (the set stays sound and is computed to its fixed point, only smaller; ``cut`` counts those cells).
+        ``hull``: "measured" (default) -- a chain starts from Y^(c), every measured box meeting c; "in C" -- from
+        the hull of Y^(c) cap C, the measured boxes cut by a prior inside C (``invariant_compute.cut_hulls``): a
+        larger set whose theorem also needs the first measured box to lie in C (README, lever 6).
         Every returned set passes ``verify``.  ValueError on bad input."""
         t0 = time.perf_counter()
         if not isinstance(model, ReluMLP):
@@ -161,6 +167,8 @@ class InvariantSet:
             if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= lo):
                 raise ValueError(f"InvariantSet.compute: {nm} must be an integer >= {lo}, got {v!r}")
         periodic = _check_periodic(periodic, n_x)
+        if hull not in HULLS:
+            raise ValueError(f"InvariantSet.compute: hull must be one of {', '.join(map(repr, HULLS))}, got {hull!r}")
         if separation is None:
             separation = 2 * solver_margin(model, state_box, control_box, ex, eu)
         if time_limit is not None and not (np.isfinite(time_limit) and time_limit > 0):
@@ -186,7 +194,8 @@ class InvariantSet:
         bar = tqdm(desc="invariant", unit="it", leave=False, disable=not progress)
         rec = Recursion(Images(model, state_box, control_box, ex, eu, periodic), Cells(state_box, base,
                         periodic=periodic), ey, obs_lo, obs_hi, u_grid, int(steps), float(separation), bar=bar,
-                        max_iter=max_iter, deadline=None if time_limit is None else t0 + float(time_limit))
+                        max_iter=max_iter, deadline=None if time_limit is None else t0 + float(time_limit),
+                        hull=hull)
         free_vol = _free_volume(state_box, obs_lo, obs_hi)
         for rnd in range(MAX_ROUNDS + 1 if levels else 1):
             if rnd:   # refine at the boundary while C grows (``Recursion.grow``)
@@ -208,7 +217,7 @@ class InvariantSet:
                 break
         bar.close()
         out.seconds, out.iterations, out.cut = time.perf_counter() - t0, rec.iterations, rec.cut
-        out.options = options_key(base, n_ctl, steps, levels, periodic, separation)
+        out.options = options_key(base, n_ctl, steps, levels, periodic, separation, hull)
         if not rec.stopped:
             _VERIFIED.add(out._verify_key(fp["obstacles"]))
         return out
@@ -222,8 +231,10 @@ class InvariantSet:
         steps = np.arange(k)[None, :]
         seq = np.where(steps < np.minimum(j, t)[:, None], w.a[:, None], w.b[:, None]).astype(np.int32)
         seq = np.where(steps < j[:, None], seq, -1)
-        return cls.from_cells(rec.cells, rec.alive & (j >= 1), rec.u_grid, seq, j.astype(np.int8),
-                              rec.s, fp, eps_y, free_vol)
+        out = cls.from_cells(rec.cells, rec.alive & (j >= 1), rec.u_grid, seq, j.astype(np.int8),
+                             rec.s, fp, eps_y, free_vol)
+        out.hull = rec.hull
+        return out
 
     # -- queries ----------------------------------------------------------------------------------
     @property
@@ -337,6 +348,16 @@ class InvariantSet:
             self._complement = [Box(lo, hi) for lo, hi in merge_boxes(self.cells, ~self.alive)]
         return list(self._complement)
 
+    def start_hulls(self) -> tuple[np.ndarray, np.ndarray]:
+        """(n, leaves) each: the box every leaf's witness chain starts from -- Y^(c), cut by C for hulls "in C"
+        (``invariant_compute.cut_hulls``) in the leaves of C."""
+        ylo, yhi = measured_hulls(self.cells, self.eps_y)
+        if self.hull == "in C":
+            ids = np.flatnonzero(self.alive)
+            counter = Counter(self.mask == 0, self.cells.periodic)
+            ylo[:, ids], yhi[:, ids] = cut_hulls(self.cells, counter, ylo[:, ids], yhi[:, ids], ids)
+        return ylo, yhi
+
     def cell_boxes(self) -> list[Box]:
         c_lo, c_hi = self.cells.bounds()
         return [Box(lo, hi) for lo, hi in zip(c_lo[self.alive], c_hi[self.alive], strict=True)]
@@ -408,7 +429,7 @@ class InvariantSet:
         ids = ids[~bad[ids]]
         if ids.size == 0:
             return np.flatnonzero(bad)
-        ylo, yhi = measured_hulls(cells, self.eps_y)
+        ylo, yhi = self.start_hulls()
         counter = Counter(self.mask == 0, cells.periodic)
         tiny = 1e-12 * max(1.0, float(np.max(np.abs(np.r_[X.lower, X.upper]))))
         lo, hi = ylo[:, ids], yhi[:, ids]
@@ -471,12 +492,13 @@ class InvariantSet:
         return load(path, cls)
 
 
-def options_key(cells, controls, steps, levels, periodic, separation) -> str:
+def options_key(cells, controls, steps, levels, periodic, separation, hull: str = "measured") -> str:
     """The options a set was computed with, as one string (``rrtguard invariant`` reuses a file only when they
     match)."""
     join = lambda v: ",".join(str(int(x)) for x in np.atleast_1d(v))
     return (f"cells={join(cells)};controls={join(controls)};steps={steps};levels={int(levels)};"
-            f"periodic={join(periodic) if len(periodic) else '-'};separation={float(separation)!r}")
+            f"periodic={join(periodic) if len(periodic) else '-'};separation={float(separation)!r}"
+            + ("" if hull == "measured" else f";hull={hull}"))
 
 
 def _check_periodic(periodic, n_x: int) -> tuple[int, ...]:

@@ -88,7 +88,7 @@ def choose(model, state_box, control_box, eps_x, eps_u, obstacles, cells=None, c
 
 def compute(model, state_box, control_box, eps_x, eps_u, eps_y, obstacles, *, cells, controls, levels,
             steps=None, start=None, periodic=(), separation=None, max_cells=2_000_000, time_limit=600.0,
-            progress=True):
+            progress=True, hull="measured"):
     """``InvariantSet.compute`` with ``steps`` chosen when None: a control-invariant set (one step) where it is
     useful -- today's horizon-1 guard holds it and it needs no tail online -- else one the state returns into
     within ``STEPS``; the choice is made on the base grid (no refinement: the cheap part).  The time limit covers
@@ -98,7 +98,7 @@ def compute(model, state_box, control_box, eps_x, eps_u, eps_y, obstacles, *, ce
     run = lambda k, t, lv: InvariantSet.compute(model, state_box, control_box, eps_x, eps_u, eps_y, obstacles,
                                                 cells=cells, controls=controls, steps=k, levels=lv,
                                                 periodic=periodic, separation=separation, max_cells=max_cells,
-                                                progress=progress, time_limit=t)
+                                                progress=progress, time_limit=t, hull=hull)
     if steps is not None:
         return run(int(steps), time_limit, levels)
     probe = run(1, time_limit, 0)

@@ -24,6 +24,7 @@ import numpy as np
 from ..boxes import Box
 from ..files import npy_header, regular_file
 from .invariant_cells import Cells, check_tiling
+from .invariant_compute import HULLS
 
 __all__ = ["save", "load", "content_digest", "KIND"]
 
@@ -38,6 +39,9 @@ _FIELDS = {"kind": "U", "x_lower": "f", "x_upper": "f", "base": "iu", "level": "
            "digest": "U", "options": "U"}
 _DIGESTED = ("kind", "x_lower", "x_upper", "base", "level", "index", "periodic", "alive", "controls", "seq", "wlen",
              "separation", "eps_y", "free_volume", "fp", "options")
+# fields a file may lack (then their default), digested when present: "hull" -- absent for hulls "measured", so
+# such a set's file is the one written before the field existed
+_OPTIONAL = {"hull": "U"}
 _FP_FIELDS = ("model", "state_box", "control_box", "eps_x", "eps_u", "eps_y", "obstacles")
 
 
@@ -52,7 +56,7 @@ def _arrays(C) -> dict[str, np.ndarray]:
             "alive": C.alive.astype(bool), "controls": C.controls, "seq": C.seq.astype(sdt),
             "wlen": C.wlen.astype(np.int8), "separation": np.float64(C.separation), "eps_y": C.eps_y,
             "free_volume": np.float64(C.free_volume), "fp": np.array([f"{k}={C.fp[k]}" for k in _FP_FIELDS]),
-            "options": np.array(C.options)}
+            "options": np.array(C.options), **({} if C.hull == "measured" else {"hull": np.array(C.hull)})}
 
 
 def _field_digest(a: np.ndarray) -> str:
@@ -65,9 +69,14 @@ def _field_digest(a: np.ndarray) -> str:
     return h.hexdigest()[:16]
 
 
+def _digested(arrays: dict) -> tuple[str, ...]:
+    return _DIGESTED + tuple(k for k in _OPTIONAL if k in arrays)
+
+
 def _digests(arrays: dict) -> tuple[dict, str]:
-    per = {k: _field_digest(np.asarray(arrays[k])) for k in _DIGESTED}
-    whole = hashlib.sha256("".join(f"{k}={per[k]};" for k in _DIGESTED).encode()).hexdigest()[:24]
+    keys = _digested(arrays)
+    per = {k: _field_digest(np.asarray(arrays[k])) for k in keys}
+    whole = hashlib.sha256("".join(f"{k}={per[k]};" for k in keys).encode()).hexdigest()[:24]
     return per, whole
 
 
@@ -82,7 +91,7 @@ def save(C, path) -> None:
     arrays = _arrays(C)
     per, whole = _digests(arrays)
     arrays.update(seconds=np.float64(C.seconds), iterations=np.int64(C.iterations),
-                  digests=np.array([f"{k}={per[k]}" for k in _DIGESTED]), digest=np.array(whole))
+                  digests=np.array([f"{k}={per[k]}" for k in _digested(arrays)]), digest=np.array(whole))
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         umask = os.umask(0)
@@ -123,14 +132,14 @@ def _read(path: Path, size: int) -> dict[str, np.ndarray]:
             headers, total = {}, 0
             for info in zf.infolist():
                 name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
-                if name not in _FIELDS or not info.filename.endswith(".npy"):
+                if name not in _FIELDS and name not in _OPTIONAL or not info.filename.endswith(".npy"):
                     raise _Bad(f"unknown member {info.filename!r}")
                 with zf.open(info) as f:
                     try:
                         shape, dtype = npy_header(f)
                     except ValueError as exc:
                         raise _Bad(f"field {name}: malformed header ({exc})") from None
-                if dtype.kind not in _FIELDS[name] or dtype.fields is not None or dtype.hasobject:
+                if dtype.kind not in {**_FIELDS, **_OPTIONAL}[name] or dtype.fields is not None or dtype.hasobject:
                     raise _Bad(f"field {name}: dtype {dtype} is not allowed here")
                 n = int(np.prod(shape, dtype=object))
                 total += n * (dtype.itemsize if dtype.kind == "U" else 1)
@@ -147,7 +156,7 @@ def _read(path: Path, size: int) -> dict[str, np.ndarray]:
         raise _Bad(f"{type(exc).__name__}: {exc}") from None
     try:
         with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in _FIELDS}
+            return {k: z[k] for k in (*_FIELDS, *_OPTIONAL) if k in headers}
     except Exception as exc:   # a data block shorter than its header claims, a CRC error, ...
         raise _Bad(f"unreadable data ({type(exc).__name__}: {exc})") from None
 
@@ -217,8 +226,8 @@ def _build(a: dict, cls):
     for s in np.atleast_1d(a["digests"]).tolist():
         key, _, val = str(s).partition("=")
         stored[key] = val
-    per, whole = _digests({k: a[k] for k in _DIGESTED})
-    for key in _DIGESTED:
+    per, whole = _digests({k: a[k] for k in _digested(a)})
+    for key in _digested(a):
         if stored.get(key) != per[key]:
             raise _Bad(f"field {key}: its contents do not match the digest written with the file (edited?)")
     if str(a["digest"]) != whole:
@@ -226,6 +235,9 @@ def _build(a: dict, cls):
     options = str(a["options"])
     if len(options) > 1000:
         raise _Bad("field options: longer than 1000 characters")
+    hull = str(a["hull"]) if "hull" in a else "measured"
+    if hull not in HULLS:
+        raise _Bad(f"field hull: {hull[:40]!r}, expected one of {', '.join(map(repr, HULLS))}")
     X = Box(lo, hi, name="x")
     cells = Cells(X, base, level.astype(np.int8), index.astype(np.int64), tuple(int(d) for d in periodic))
     try:
@@ -234,7 +246,7 @@ def _build(a: dict, cls):
         raise _Bad(f"fields level / index: {str(exc).removeprefix('cells: ')}") from None
     out = cls.from_cells(cells, alive.astype(bool), controls, seq.astype(np.int32), wlen.astype(np.int8), sep, fp,
                          eps_y, float(fv.reshape(-1)[0]), _scalar(a, "seconds", float), _scalar(a, "iterations", int))
-    out.options = options
+    out.options, out.hull = options, hull
     return out
 
 
