@@ -488,7 +488,8 @@ def cmd_invariant(args) -> int:
                          f"{MAX_BYTES / 2**30:.0f} GiB; use fewer --cells or --levels")
     sep = 2 * _solver_margin(platform)
     inputs = (platform.model, sc.state_box, sc.control_box, platform.eps_x, platform.eps_u)
-    opts = options_key(cells, controls, "auto" if args.steps is None else steps, levels, periodic, sep)
+    hull = {"in-c": "in C", "measured": "measured"}[args.hull]
+    opts = options_key(cells, controls, "auto" if args.steps is None else steps, levels, periodic, sep, hull)
     if out.exists():
         try:
             C = InvariantSet.load(out)
@@ -502,7 +503,7 @@ def cmd_invariant(args) -> int:
     try:
         C = dflt.compute(*inputs, eps_y, platform.guard_obstacles, cells=cells, controls=controls, levels=levels,
                          steps=args.steps, start=sc.start, periodic=periodic, separation=sep,
-                         max_cells=args.max_cells, time_limit=args.time_limit, progress=not args.quiet)
+                         max_cells=args.max_cells, time_limit=args.time_limit, progress=not args.quiet, hull=hull)
     except ValueError as exc:
         raise InputError(str(exc)) from None
     C.options = opts
@@ -531,7 +532,8 @@ def _describe(C) -> str:
     ret = ("empty" if C.n_cells == 0 else "control invariant (returns in 1 step)" if C.steps == 1 else
            f"returns within {C.steps} steps")
     cut = f", {C.cut:,} cells cut unsearched at the time limit (--time-limit)" if C.cut else ""
-    return (f"{C.n_cells:,} of {C.n_leaves:,} cells ({grid}), volume fraction {C.volume_fraction:.3f} of X minus "
+    hull = "" if C.hull == "measured" else ", hulls in C"
+    return (f"{C.n_cells:,} of {C.n_leaves:,} cells ({grid}{hull}), volume fraction {C.volume_fraction:.3f} of X minus "
             f"obstacles, {ret}, {len(C.complement_boxes()):,} boxes outside, {C.seconds:.1f} s{cut}")
 
 
@@ -821,6 +823,10 @@ def _add_invariant(sub) -> None:
                     "dimension, for maps whose sensor reports eps_y per step (the car); a step whose measured box "
                     "is wider breaks the theorem's assumption A2 (plan-and-track and campaign count those steps: "
                     "a2_broken_steps)")
+    iv.add_argument("--hull", choices=("measured", "in-c"), default="measured", help="what a cell's witness chain "
+                    "starts from: measured (default) every measured box meeting the cell; in-c only their part "
+                    "inside C (the guard's box cut by a prior in C): a somewhat larger set, whose guarantee also "
+                    "needs the run's first measured box to lie in C")
     iv.add_argument("--max-cells", type=int, default=2_000_000, metavar="N", help="refuse, before computing, more "
                     "cells than this (default 2,000,000)")
     iv.add_argument("--time-limit", type=float, default=600.0, metavar="S", help="seconds of witness search "
