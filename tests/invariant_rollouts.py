@@ -11,7 +11,9 @@ from rrtguard.control.invariant_policy import WitnessPolicy
 
 
 def rollouts(C, net, X, U, eps_x, eps_u, eps_y, obstacles, rng, n_starts, n_steps, nominal=None, mode="uniform",
-             truth=None, wrap=None):
+             truth=None, wrap=None, first_in_c=False):
+    """``first_in_c``: draw each start and its first measurement until the measured box lies in C (the extra
+    assumption of a set with hulls "in C")."""
     pol = WitnessPolicy(C, net, X, U, eps_x, eps_u, obstacles)
     step = truth or (lambda x, u, wx: net.step(x, u) + wx)
     c_lo, c_hi = C.cells.bounds()
@@ -23,12 +25,17 @@ def rollouts(C, net, X, U, eps_x, eps_u, eps_y, obstacles, rng, n_starts, n_step
         return rng.choice([-1.0, 1.0], n) if mode == "corners" else rng.uniform(-1, 1, n)
 
     for _ in range(n_starts):
-        k = ids[rng.integers(ids.size)]
-        x = rng.uniform(c_lo[k], c_hi[k])
+        while True:
+            k = ids[rng.integers(ids.size)]
+            x = rng.uniform(c_lo[k], c_hi[k])
+            y0 = x + draw(n_x) * eps_y
+            lo, hi = np.maximum(y0 - eps_y, X.lower), np.minimum(y0 + eps_y, X.upper)
+            if not first_in_c or C.alive[C.cells.leaves_meeting(lo, hi)].all():
+                break
         pol.reset()
         since_c = 0
-        for _ in range(n_steps):
-            y = x + draw(n_x) * eps_y
+        for i in range(n_steps):
+            y = y0 if i == 0 else x + draw(n_x) * eps_y
             r = pol.step(y, eps_y, None if nominal is None else nominal(x, rng))
             out["steps"] += 1
             if r.u is None:

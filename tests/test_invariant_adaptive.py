@@ -1,8 +1,11 @@
 """Adaptive cells (issue 23, lever 1): start coarse, split the cells at C's boundary; against a fine uniform grid.
 
 The 1-D double integrator of tests/test_invariant.py (X = [0, 4] m x [-1.2, 1.2] m/s, |a| <= 1, a post at low
-speed).  The adaptive set is a union of leaves each of whose fine cells has its leaf's witness, so it is a
-post-fixed point of the fine grid's recursion and lies inside the fine set; it should also miss little of it.
+speed).  With hulls "measured" the recursion is monotone: the adaptive set is a union of leaves each of whose fine
+cells has its leaf's witness, so it is a post-fixed point of the fine grid's recursion and lies inside the fine set;
+it should also miss little of it.  With hulls "in C" (the default) a chain starts from a box that shrinks with C, so
+the recursion is no longer monotone and its fixed point is not the greatest; it still holds the greatest fixed point
+of the "measured" recursion (each of its witnesses works from the smaller box), which the last test checks.
 """
 from __future__ import annotations
 
@@ -22,9 +25,9 @@ NET = double_integrator_net()
 FINE = (64, 32)
 
 
-def compute(cells, levels, steps):
+def compute(cells, levels, steps, hull="measured"):
     return InvariantSet.compute(NET, X, U, EPS_X, EPS_U, EPS_Y, [POST], cells=cells, controls=9, steps=steps,
-                                levels=levels, separation=8e-6, progress=False)
+                                levels=levels, separation=8e-6, progress=False, hull=hull)
 
 
 def on_fine(A, F):
@@ -81,3 +84,19 @@ def test_save_load_keeps_an_adaptive_set(sets, tmp_path):
     y = np.array([0.5, 0.0])
     assert [w.tolist() for w in A.witnesses_for(y - EPS_Y, y + EPS_Y)] == \
         [w.tolist() for w in B.witnesses_for(y - EPS_Y, y + EPS_Y)]
+
+
+@pytest.mark.parametrize("steps", [1, 5])
+@pytest.mark.parametrize("levels", [0, 2])
+def test_hulls_in_c_hold_the_measured_set(sets, steps, levels):
+    """Hulls "in C" on the same cells: a set that passes its re-check and holds the "measured" one, cell for
+    cell (uniform grid) or fine cell for fine cell (adaptive); and larger at one step, where the measured hull's
+    2 eps_y sticking out of C erodes most."""
+    F, A = sets[steps]
+    M = F if levels == 0 else A
+    Cc = compute(FINE if levels == 0 else (16, 8), levels, steps, hull="in C")
+    assert Cc.hull == "in C" and Cc.verify(NET, U, EPS_X, EPS_U, [POST]) == []
+    assert np.all(~on_fine(M, F) | on_fine(Cc, F))
+    assert Cc.volume >= M.volume
+    if steps == 1 and levels == 0:
+        assert Cc.n_cells > M.n_cells

@@ -52,7 +52,7 @@ def rewrite(src: Path, dst: Path, digests: bool, **changes) -> Path:
     a.update(changes)
     if digests:
         per, whole = invf._digests(a)
-        a["digests"] = np.array([f"{k}={per[k]}" for k in invf._DIGESTED])
+        a["digests"] = np.array([f"{k}={per[k]}" for k in invf._digested(a)])
         a["digest"] = np.array(whole)
     np.savez(dst, **a)
     return dst

@@ -17,7 +17,6 @@ from invariant_rollouts import rollouts
 from rrtguard.boxes import Box
 from rrtguard.control.invariant import InvariantSet
 from rrtguard.control.invariant_certify import Checker, stack_obstacles
-from rrtguard.control.invariant_compute import measured_hulls
 from rrtguard.model import ReluMLP, double_integrator_net
 
 X = Box([0.0, -1.2], [6.0, 1.2])
@@ -51,7 +50,7 @@ def test_one_step_erodes_to_nothing_and_ten_steps_keep_most(C10):
 def test_every_cell_passes_the_projects_certificate(C10):
     """From each cell's measured-box hull its witness chain passes ``certify_chain`` at margin s, and the last box
     keeps more than s from every box of X minus C (the cells of C tile with the complement boxes)."""
-    ylo, yhi = measured_hulls(C10.cells, C10.eps_y)
+    ylo, yhi = C10.start_hulls()   # Y^(c), cut by C (hulls "in C")
     check = Checker(NET, X, U, EPS_X, EPS_U, [POST], SEP)   # certify_chain at margin s
     comp = C10.complement_boxes()
     c_lo, c_hi = stack_obstacles(comp, 2)
