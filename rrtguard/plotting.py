@@ -218,8 +218,10 @@ def draw_invariant(ax, platform) -> None:
     if d[0] > d[1]:
         proj = proj.T
     ex, ey = C.edges[d[0]], C.edges[d[1]]
-    ax.pcolormesh(ex, ey, np.where(proj.T, 1.0, np.nan), cmap="Greens", vmin=0, vmax=3, alpha=0.35, zorder=1,
-                  shading="flat", label="invariant set C" + (" (projection)" if others else ""))
+    mesh = ax.pcolormesh(ex, ey, np.where(proj.T, 1.0, np.nan), cmap="Greens", vmin=0, vmax=3, alpha=0.35,
+                         zorder=1, shading="flat")
+    # a legend cannot draw a mesh: an empty patch in the mesh's colour stands for it
+    ax.fill([], [], color=mesh.cmap(1.0 / 3.0), alpha=0.35, label="invariant set C" + (" (projection)" if others else ""))
 
 
 def _draw_predicted(ax, platform, recs, n_shown: int = 12) -> None:
