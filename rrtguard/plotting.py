@@ -221,7 +221,8 @@ def draw_invariant(ax, platform) -> None:
     mesh = ax.pcolormesh(ex, ey, np.where(proj.T, 1.0, np.nan), cmap="Greens", vmin=0, vmax=3, alpha=0.35,
                          zorder=1, shading="flat")
     # a legend cannot draw a mesh: an empty patch in the mesh's colour stands for it
-    ax.fill([], [], color=mesh.cmap(1.0 / 3.0), alpha=0.35, label="invariant set C" + (" (projection)" if others else ""))
+    ax.fill([], [], color=mesh.cmap(1.0 / 3.0), alpha=0.35,
+            label="invariant set C" + (" (projection)" if others else ""))
 
 
 def _draw_predicted(ax, platform, recs, n_shown: int = 12) -> None:
