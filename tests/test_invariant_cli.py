@@ -73,3 +73,22 @@ def test_bad_invariant_files_one_line_exit_2(tmp_path):
     # a missing folder is made, as plan-and-track's --out is
     assert run_cli("invariant", ROBOT_MAZE, "--out", tmp_path / "new" / "c.npz", "--cells", 16, "--controls", 3)[0] == 0
     assert (tmp_path / "new" / "c.npz").is_file()
+
+
+def test_hull_in_c_is_written_reused_only_for_itself_and_tracked(tmp_path):
+    """--hull in-c: the file says so and the line names it; a run with the other hull computes again (the hull is
+    one of the options a file is reused for); a map guarded with it still reaches the goal inside C."""
+    out = tmp_path / "c.npz"
+    m = _map(tmp_path, "m.toml", 'invariant = "c.npz"')
+    code, stdout, stderr = run_cli("invariant", m, "--out", out, "--cells", 110, "--controls", 5, "--hull", "in-c")
+    assert code == 0, stderr
+    assert "hulls in C" in stdout and InvariantSet.load(out).hull == "in C"
+    code, stdout, _ = run_cli("invariant", m, "--out", out, "--cells", 110, "--controls", 5, "--hull", "in-c")
+    assert code == 0 and "reused" in stdout
+    code, stdout, _ = run_cli("invariant", m, "--out", out, "--cells", 110, "--controls", 5)
+    assert code == 0 and "reused" not in stdout and InvariantSet.load(out).hull == "measured"
+    run_cli("invariant", m, "--out", out, "--cells", 110, "--controls", 5, "--hull", "in-c")
+    code, _, stderr = run_cli("plan-and-track", m, "--out", tmp_path / "run", "--seed", 2)
+    assert code == 0, stderr
+    trace = json.loads((tmp_path / "run" / "trace.json").read_text())
+    assert np.all(InvariantSet.load(out).contains(np.array([r["x_next"] for r in trace])))
