@@ -25,13 +25,16 @@ def rollouts(C, net, X, U, eps_x, eps_u, eps_y, obstacles, rng, n_starts, n_step
         return rng.choice([-1.0, 1.0], n) if mode == "corners" else rng.uniform(-1, 1, n)
 
     for _ in range(n_starts):
-        while True:
+        for _ in range(10_000):
             k = ids[rng.integers(ids.size)]
             x = rng.uniform(c_lo[k], c_hi[k])
             y0 = x + draw(n_x) * eps_y
             lo, hi = np.maximum(y0 - eps_y, X.lower), np.minimum(y0 + eps_y, X.upper)
             if not first_in_c or C.alive[C.cells.leaves_meeting(lo, hi)].all():
                 break
+        else:   # C too thin for a measured box inside it: no start meets the assumption
+            out["no_start"] = out.get("no_start", 0) + 1
+            continue
         pol.reset()
         since_c = 0
         for i in range(n_steps):

@@ -94,11 +94,12 @@ def test_without_C_the_same_policy_leaves_X():
 
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31 - 1), wall=st.floats(1.5, 4.5), speed=st.floats(0.6, 1.2),
-       steps=st.integers(4, 12), levels=st.integers(0, 1))
-def test_the_theorem_on_random_nets_and_posts(seed, wall, speed, steps, levels):
+       steps=st.integers(4, 12), levels=st.integers(0, 1), hull=st.sampled_from(["measured", "in C"]))
+def test_the_theorem_on_random_nets_and_posts(seed, wall, speed, steps, levels, hull):
     """A random net: the double integrator's exact net with two random extra ReLU neurons whose output weights are
-    small (the model is then not a double integrator any more), a post at a random place, random k; when C is not
-    empty, rollouts of the theorem's policy from random states of C stay safe and return within k steps."""
+    small (the model is then not a double integrator any more), a post at a random place, random k, either hull;
+    when C is not empty, rollouts of the theorem's policy from random states of C stay safe and return within k
+    steps (with hulls "in C" from starts whose first measured box lies in C)."""
     rng = np.random.default_rng(seed)
     base = double_integrator_net(dt=0.1, v_max=speed)
     (W1, b1), mid, (W3, b3) = base.layers
@@ -111,11 +112,12 @@ def test_the_theorem_on_random_nets_and_posts(seed, wall, speed, steps, levels):
     net = ReluMLP([(W1x, b1x), (W2x, b2x), (W3x, b3)], name="random di")
     post = Box([wall, -0.2], [wall + 0.3, 0.2])
     C = InvariantSet.compute(net, X, U, EPS_X, EPS_U, EPS_Y, [post], cells=(16, 12), controls=3, steps=steps,
-                             levels=levels, separation=SEP, progress=False)
+                             levels=levels, separation=SEP, progress=False, hull=hull)
     assert C.verify(net, U, EPS_X, EPS_U, [post]) == []
     if C.n_cells == 0:
         return
-    out = _rollouts(C, net, [post], rng, 10, 60, None, "corners")
+    out = rollouts(C, net, X, U, EPS_X, EPS_U, EPS_Y, [post], rng, 10, 60, None, "corners",
+                   first_in_c=hull == "in C")
     assert out["none"] == 0 and out["unsafe"] == 0 and out["outside_box"] == 0 and out["late"] == 0, out
 
 
