@@ -21,6 +21,9 @@ chain from Y^(c), which is safe and ends in C (the margin s absorbs the rounding
 state lies in B_1 (A1, A3); the next measured box cut by B_1 lies in B_1, so the tail's chain from it lies in the
 old chain, and so on until the state is in B_j, inside C.  Induction.  A plan of the guard's own may replace the
 tail whenever its boxes are safe and its last box lies in C (``complement_boxes``).
+With hulls "in C" (``compute(hull="in C")``, lever 6) a chain starts from H(c), the hull of Y^(c) cap C: at a
+step whose prior lies in C (after a one-step return, at a tail's end) the measured box cut by the prior lies in
+it; the theorem then also assumes (A4') that the run's first measured box lies in C.
 
 Plain numpy; the guard's default solver margin comes from ``invariant_certify``.
 """
