@@ -407,9 +407,8 @@ def _stats(records: list[dict]) -> dict:
         "collisions": int(sum(r["collisions"] for r in records)),
         "box_escapes": int(sum(r["box_escapes"] for r in records)),
         "infeasible_steps": int(sum(r["infeasible_steps"] for r in records)),
-        "deadline_steps": int(sum(r.get("deadline_steps", 0) for r in records)),
-        "model_breaches": int(sum(r.get("model_breaches", 0) for r in records)),
-        "a2_broken_steps": int(sum(r.get("a2_broken_steps", 0) for r in records)),
+        # every per-run count of the record, summed (older records lack the newer ones: 0)
+        **{k: int(sum(r.get(k, 0) for r in records)) for k in _SUMMED},
         "min_clearance": min(clear) if clear else None,
         "tracking_error": {"mean": float(np.mean([t["mean"] for t in te])) if te else None,
                            "max": float(np.max([t["max"] for t in te])) if te else None},
@@ -419,6 +418,10 @@ def _stats(records: list[dict]) -> dict:
         "plans": len(plans),
         "wall_s": float(sum(r.get("wall_s", 0.0) for r in records)),
     }
+
+
+_SUMMED = ("fallback_steps", "short_steps", "witness_steps", "deadline_steps", "model_breaches", "a2_broken_steps",
+           "replans")
 
 
 def aggregate(records: list[dict]) -> dict:

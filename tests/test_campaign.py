@@ -433,3 +433,23 @@ def test_sigterm_stops_the_pool_workers_and_keeps_finished_runs(serial, small_ma
     done = RunLog(runs).read()
     assert done and len({(r["seed"], r["disturbance"]) for r in done}) == len(done)
     _compare([r for r in done if r["seed"] < 2], serial[2])
+
+
+def test_the_aggregate_sums_every_count_of_the_record_in_every_group():
+    """campaign.json's totals and groups carry the sum of each per-run count (older records without a count: 0)."""
+    from rrtguard.campaign import _SUMMED
+    from rrtguard.runrecord import empty_record
+
+    rng = np.random.default_rng(0)
+    recs = []
+    for i in range(6):
+        r = empty_record(map="a" if i < 4 else "b", seed=i, disturbance="uniform") | {"status": "reached",
+                                                                                       "steps": 50}
+        r.update({k: int(rng.integers(0, 5)) for k in _SUMMED})
+        recs.append(r)
+    del recs[0]["witness_steps"]   # a record written before the count existed
+    agg = aggregate(recs)
+    for k in ("fallback_steps", "short_steps", "witness_steps", "deadline_steps", "model_breaches",
+              "a2_broken_steps", "replans"):
+        assert agg[k] == sum(r.get(k, 0) for r in recs), k
+        assert agg["by_map"]["b"][k] == sum(r[k] for r in recs[4:]), k
