@@ -40,6 +40,7 @@ from .invariant_cells import Cells, Counter, check_tiling, merge_boxes
 from .invariant_certify import solver_margin, stack_obstacles
 from .invariant_compute import HULLS, Recursion, control_grid, cut_hulls, estimate, free_leaves, measured_hulls
 from .invariant_image import Images
+from .problem import check_model_inputs
 
 __all__ = ["InvariantSet", "fingerprints"]
 
@@ -153,15 +154,8 @@ class InvariantSet:
         larger set whose theorem also needs the first measured box to lie in C (README, lever 6).
         Every returned set passes ``verify``.  ValueError on bad input."""
         t0 = time.perf_counter()
-        if not isinstance(model, ReluMLP):
-            raise ValueError(f"InvariantSet.compute: model must be a ReluMLP, got {type(model).__name__}")
-        for nm, b in (("state_box", state_box), ("control_box", control_box)):
-            if not isinstance(b, Box):
-                raise ValueError(f"InvariantSet.compute: {nm} must be a Box, got {type(b).__name__}")
+        ex, eu = check_model_inputs(model, state_box, control_box, eps_x, eps_u, "InvariantSet.compute")
         n_x, n_u = state_box.dim, control_box.dim
-        model.check_io(n_x, n_u, "InvariantSet.compute: model")
-        ex = as_vector(eps_x, "InvariantSet.compute: eps_x", n_x, nonneg=True)
-        eu = as_vector(eps_u, "InvariantSet.compute: eps_u", n_u, nonneg=True)
         ey = as_vector(eps_y, "InvariantSet.compute: eps_y", n_x, nonneg=True)
         obstacles = list(obstacles)
         obs_lo, obs_hi = stack_obstacles(obstacles, n_x)

@@ -20,10 +20,25 @@ from ..boxes import Box, as_vector, check_eps_x
 from ..model import ReluMLP
 from .obstacles import ObstacleIndex
 
-__all__ = ["GuardProblem", "stack_obstacles", "TOL"]
+__all__ = ["GuardProblem", "check_model_inputs", "stack_obstacles", "TOL"]
 
 #: primal / dual / integrality feasibility tolerance of every solver (the certificate's margin argument)
 TOL = 1e-9
+
+
+def check_model_inputs(model, state_box, control_box, eps_x, eps_u, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """The checks every consumer of (model, X, U, eps_x, eps_u) makes first -- a ReluMLP, two Boxes, the net's
+    input and output sizes, eps_x and eps_u as non-negative vectors of the right length -- as (eps_x, eps_u);
+    a ValueError starting with ``where`` names the argument."""
+    if not isinstance(model, ReluMLP):
+        raise ValueError(f"{where}: model must be a ReluMLP, got {type(model).__name__}")
+    for name, b in (("state_box", state_box), ("control_box", control_box)):
+        if not isinstance(b, Box):
+            raise ValueError(f"{where}: {name} must be a Box, got {type(b).__name__}")
+    n_x, n_u = state_box.dim, control_box.dim
+    model.check_io(n_x, n_u, f"{where}: model")
+    return (as_vector(eps_x, f"{where}: eps_x", n_x, nonneg=True),
+            as_vector(eps_u, f"{where}: eps_u", n_u, nonneg=True))
 
 
 def stack_obstacles(obstacles, n_x: int) -> tuple[np.ndarray, np.ndarray]:
@@ -86,16 +101,9 @@ class GuardProblem:
               u_weights=None, margin: float | None = None, cert_margin: float | None = None,
               terminal=(), where: str = "SafetyGuard") -> GuardProblem:
         """Validate the inputs (a ValueError starting with ``where`` names the argument) and derive the rest."""
-        if not isinstance(model, ReluMLP):
-            raise ValueError(f"{where}: model must be a ReluMLP, got {type(model).__name__}")
-        for name, b in (("state_box", state_box), ("control_box", control_box)):
-            if not isinstance(b, Box):
-                raise ValueError(f"{where}: {name} must be a Box, got {type(b).__name__}")
-        n_x, n_u = state_box.dim, control_box.dim
-        model.check_io(n_x, n_u, f"{where}: model")
-        ex = as_vector(eps_x, f"{where}: eps_x", n_x, nonneg=True)
+        ex, eu = check_model_inputs(model, state_box, control_box, eps_x, eps_u, where)
         check_eps_x(ex, state_box, f"{where}: eps_x")
-        eu = as_vector(eps_u, f"{where}: eps_u", n_u, nonneg=True)
+        n_x, n_u = state_box.dim, control_box.dim
         w = np.ones(n_x) if weights is None else as_vector(weights, f"{where}: weights", n_x, nonneg=True)
         uw = np.ones(n_u) if u_weights is None else as_vector(u_weights, f"{where}: u_weights", n_u, nonneg=True)
         obstacles = tuple(obstacles)
