@@ -345,14 +345,16 @@ class InvariantSet:
             self._complement = [Box(lo, hi) for lo, hi in merge_boxes(self.cells, ~self.alive)]
         return list(self._complement)
 
-    def start_hulls(self) -> tuple[np.ndarray, np.ndarray]:
+    def start_hulls(self, removed: Counter | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(n, leaves) each: the box every leaf's witness chain starts from -- Y^(c), cut by C for hulls "in C"
-        (``invariant_compute.cut_hulls``) in the leaves of C."""
+        (``invariant_compute.cut_hulls``) in the leaves of C.  ``removed``: the count of the fine cells not in C,
+        when the caller has it."""
         ylo, yhi = measured_hulls(self.cells, self.eps_y)
         if self.hull == "in C":
             ids = np.flatnonzero(self.alive)
-            counter = Counter(self.mask == 0, self.cells.periodic)
-            ylo[:, ids], yhi[:, ids] = cut_hulls(self.cells, counter, ylo[:, ids], yhi[:, ids], ids)
+            if removed is None:
+                removed = Counter(self.mask == 0, self.cells.periodic)
+            ylo[:, ids], yhi[:, ids] = cut_hulls(self.cells, removed, ylo[:, ids], yhi[:, ids], ids)
         return ylo, yhi
 
     def cell_boxes(self) -> list[Box]:
@@ -426,8 +428,8 @@ class InvariantSet:
         ids = ids[~bad[ids]]
         if ids.size == 0:
             return np.flatnonzero(bad)
-        ylo, yhi = self.start_hulls()
         counter = Counter(self.mask == 0, cells.periodic)
+        ylo, yhi = self.start_hulls(counter)
         tiny = 1e-12 * max(1.0, float(np.max(np.abs(np.r_[X.lower, X.upper]))))
         lo, hi = ylo[:, ids], yhi[:, ids]
         rows, ok = np.arange(ids.size), np.ones(ids.size, bool)
