@@ -503,9 +503,11 @@ def cmd_invariant(args) -> int:
     try:
         C = dflt.compute(*inputs, eps_y, platform.guard_obstacles, cells=cells, controls=controls, levels=levels,
                          steps=args.steps, start=sc.start, periodic=periodic, separation=sep,
-                         max_cells=args.max_cells, time_limit=args.time_limit, progress=not args.quiet, hull=hull)
+                         max_cells=args.max_cells, time_limit=args.time_limit, progress=not args.quiet, hull=hull,
+                         retry=args.cells is None)
     except ValueError as exc:
         raise InputError(str(exc)) from None
+    _say_retry(C, cells, sc)
     C.options = opts
     _make_out(out.parent)
     C.save(out)
@@ -517,6 +519,17 @@ def cmd_invariant(args) -> int:
     print(f"rrtguard: invariant: {_describe(C)}; wrote {out}, {png}")
     _warn_invariant(C, platform, args)
     return EXIT_OK
+
+
+def _say_retry(C, cells, sc) -> None:
+    """One line when the defaults' second try (finer cells where the obstacles are) gave the set."""
+    if list(C.cells.base) == list(cells):
+        return
+    n_x = sc.state_box.dim
+    names = (sc.model or {}).get("state_names") or [f"x{d}" for d in range(n_x)]
+    finer = [names[d] for d in range(n_x) if C.cells.base[d] != cells[d]]
+    print(f"rrtguard: invariant: {' x '.join(map(str, cells))} cells gave a set under half of X or without the "
+          f"start; twice the cells in the obstacles' dimensions ({', '.join(finer)}) gave more")
 
 
 def _solver_margin(platform) -> float:
@@ -810,7 +823,9 @@ def _add_invariant(sub) -> None:
                          "(the true system) is not used by this command and is not imported")
     iv.add_argument("--cells", metavar="N[,N...]", help="base cells per state dimension, one number or one per "
                     "dimension (default: proportional to X's width over what one step can change in each "
-                    "dimension, about 1,000 cells in 2-D, 20,000 in 4-D)")
+                    "dimension, about 1,000 cells in 2-D, 20,000 in 4-D; when that set is under half of X minus "
+                    "the obstacles or misses the start, it is computed once more with twice the cells in the "
+                    "dimensions the obstacles end in, and the better set is kept)")
     iv.add_argument("--levels", type=int, metavar="L", help="times the cells at C's boundary are split in 2^n "
                     "(default with the default cells: 2 in 2-D, 1 in 3-D and 4-D, 0 above; with --cells: 0)")
     iv.add_argument("--steps", type=int, metavar="K", help="the state must return into C within K steps, safe in "

@@ -11,12 +11,15 @@ systems nobody tuned for (README, "Safe for good"); every default can be overrid
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from ..boxes import Box
 from ..model import ReluMLP
 
-__all__ = ["default_cells", "default_controls", "default_levels", "BUDGET", "LEVELS", "STEPS", "MIN_CELLS"]
+__all__ = ["default_cells", "default_controls", "default_levels", "obstacle_dims", "BUDGET", "LEVELS", "STEPS",
+           "MIN_CELLS"]
 
 #: base cells in all, per number of state dimensions
 BUDGET = {1: 128, 2: 1024, 3: 4096, 4: 20_000, 5: 16_384, 6: 15_625}
@@ -86,25 +89,52 @@ def choose(model, state_box, control_box, eps_x, eps_u, obstacles, cells=None, c
     return list(cells), list(controls), int(levels)
 
 
+def obstacle_dims(state_box: Box, obstacles) -> list[int]:
+    """The state dims in which some obstacle ends inside X: there a cell-rounded obstacle is wider than the real
+    one by up to two cells, and the cells it kills seed the erosion of C."""
+    out = set()
+    for o in obstacles:
+        inside = (o.lower > state_box.lower) | (o.upper < state_box.upper)
+        out.update(np.flatnonzero(inside).tolist())
+    return sorted(out)
+
+
 def compute(model, state_box, control_box, eps_x, eps_u, eps_y, obstacles, *, cells, controls, levels,
             steps=None, start=None, periodic=(), separation=None, max_cells=2_000_000, time_limit=600.0,
-            progress=True, hull="measured"):
+            progress=True, hull="measured", retry=False):
     """``InvariantSet.compute`` with ``steps`` chosen when None: a control-invariant set (one step) where it is
     useful -- today's horizon-1 guard holds it and it needs no tail online -- else one the state returns into
-    within ``STEPS``; the choice is made on the base grid (no refinement: the cheap part).  The time limit covers
-    both runs."""
+    within ``STEPS``; the choice is made on the base grid (no refinement: the cheap part).  ``retry``: when the
+    set is not useful (``useful``), compute it once more with twice the cells in the obstacles' dims
+    (``obstacle_dims``) and keep the better of the two (start inside first, then volume), if time, ``max_cells``
+    and memory allow.  The time limit covers every run."""
     from .invariant import InvariantSet
 
-    run = lambda k, t, lv: InvariantSet.compute(model, state_box, control_box, eps_x, eps_u, eps_y, obstacles,
-                                                cells=cells, controls=controls, steps=k, levels=lv,
-                                                periodic=periodic, separation=separation, max_cells=max_cells,
-                                                progress=progress, time_limit=t, hull=hull)
+    t0 = time.perf_counter()
+    left = lambda: time_limit - (time.perf_counter() - t0)
+    run = lambda k, t, lv, cl=cells: InvariantSet.compute(model, state_box, control_box, eps_x, eps_u, eps_y,
+                                                          obstacles, cells=cl, controls=controls, steps=k, levels=lv,
+                                                          periodic=periodic, separation=separation,
+                                                          max_cells=max_cells, progress=progress, time_limit=t,
+                                                          hull=hull)
     if steps is not None:
-        return run(int(steps), time_limit, levels)
-    probe = run(1, time_limit, 0)
-    k = 1 if useful(probe, start) else STEPS
-    if k == 1 and levels == 0:
-        return probe
-    C = run(k, max(1.0, time_limit - probe.seconds), levels)
-    C.seconds += probe.seconds
+        C, k = run(int(steps), time_limit, levels), int(steps)
+    else:
+        probe = run(1, time_limit, 0)
+        k = 1 if useful(probe, start) else STEPS
+        if k == 1 and levels == 0:
+            C = probe
+        else:
+            C = run(k, max(1.0, left()), levels)
+    dims = obstacle_dims(state_box, obstacles)
+    if retry and dims and not useful(C, start) and left() > 0.1 * time_limit:
+        finer = [int(c) * (2 if d in dims else 1) for d, c in enumerate(cells)]
+        try:
+            D = run(k, left(), levels, finer)
+        except ValueError:   # past max_cells or the memory budget: keep the first set
+            D = None
+        score = lambda S: (start is None or bool(S.contains(start)), S.volume_fraction)
+        if D is not None and score(D) > score(C):
+            C = D
+    C.seconds = time.perf_counter() - t0
     return C

@@ -1,0 +1,54 @@
+"""The defaults' second try (``invariant_defaults.compute(retry=True)``, what ``rrtguard invariant`` does without
+--cells): a set under half of X is computed again with twice the cells in the dims the obstacles end in."""
+from __future__ import annotations
+
+import numpy as np
+
+from rrtguard.boxes import Box
+from rrtguard.control import invariant_defaults as dflt
+from rrtguard.model import ReluMLP, double_integrator_net
+
+
+def _two_axes() -> ReluMLP:
+    """(p_x, p_y, v_x, v_y), (a_x, a_y): two copies of the exact 1-D double integrator net, block-diagonal."""
+    one = double_integrator_net(dt=0.1, v_max=1.0)
+    layers = [(np.kron(np.eye(2), W), np.tile(b, 2)) for W, b in one.layers]
+    W0, b0 = layers[0]
+    W0 = W0[:, np.argsort([0, 2, 4, 1, 3, 5])]      # inputs (p1 v1 a1 p2 v2 a2) <- (p1 p2 v1 v2 a1 a2)
+    WL, bL = layers[-1]
+    out = [0, 2, 1, 3]                             # outputs (p1 v1 p2 v2) -> (p1 p2 v1 v2)
+    return ReluMLP([(W0, b0), layers[1], (WL[out], bL[out])])
+
+
+NET = _two_axes()
+X = Box([0.0, 0.0, -1.0, -1.0], [6.0, 6.0, 1.0, 1.0])
+U = Box([-1.0, -1.0], [1.0, 1.0])
+EX, EU, EY = np.full(4, 0.002), np.full(2, 0.01), np.full(4, 0.005)
+PILLAR = Box([2.5, 2.5, -1.0, -1.0], [3.5, 3.5, 1.0, 1.0])
+
+
+def test_the_obstacles_dims_are_those_an_obstacle_ends_in():
+    assert dflt.obstacle_dims(X, [PILLAR]) == [0, 1]
+    assert dflt.obstacle_dims(X, [Box([0.0, 2.0, -1.0, -1.0], [6.0, 3.0, 1.0, 1.0])]) == [1]
+    assert dflt.obstacle_dims(X, [Box(X.lower, X.upper)]) == [] == dflt.obstacle_dims(X, [])
+
+
+def _run(retry, cells=(12, 12, 4, 4), start=(1.0, 1.0, 0.0, 0.0)):
+    return dflt.compute(NET, X, U, EX, EU, EY, [PILLAR], cells=list(cells), controls=[3, 3], levels=0,
+                        start=np.array(start), progress=False, time_limit=300, retry=retry)
+
+
+def test_a_useless_set_is_computed_again_with_finer_cells_where_the_obstacles_are():
+    # 12 cells of 0.5 m: the pillar's cells are 2 m wide, and C erodes from them to nothing (measured: 0)
+    first = _run(False)
+    assert list(first.cells.base) == [12, 12, 4, 4] and not dflt.useful(first, np.array([1.0, 1.0, 0.0, 0.0]))
+    C = _run(True)
+    assert list(C.cells.base) == [24, 24, 4, 4]          # only the pillar's dims, twice
+    assert dflt.useful(C, np.array([1.0, 1.0, 0.0, 0.0])) and C.volume_fraction > first.volume_fraction
+    assert C.verify(NET, U, EX, EU, [PILLAR]) == []
+    assert C.seconds >= first.seconds                    # both runs counted
+
+
+def test_a_useful_set_is_not_computed_again():
+    C = _run(True, cells=(24, 24, 4, 4))
+    assert list(C.cells.base) == [24, 24, 4, 4] and dflt.useful(C, np.array([1.0, 1.0, 0.0, 0.0]))
