@@ -350,14 +350,21 @@ def plot_invariant(C, path_png, plane=(0, 1), labels=None, obstacles=(), traject
              sorted({int(k) for k in np.linspace(0, C.mask.shape[others[0]] - 1, n_panels + 2)[1:-1]}))
     fig, axes = plt.subplots(1, len(picks), figsize=(5.0 * len(picks), 4.2), squeeze=False)
     names = list(labels) if labels else [f"x{i}" for i in range(C.dim)]
+    ret = "" if getattr(C, "steps", 1) == 1 else f", returns within {C.steps} steps"
+    head = f"C: {C.n_cells:,} cells, {100 * C.volume_fraction:.1f}% of the free volume{ret}"
+    rng_of = lambda d, i: f"{names[d]} in [{C.edges[d][i]:.3g}, {C.edges[d][i + 1]:.3g}]"
+    if len(others) > 1:   # the dims no panel varies: said once, above the panels
+        head += "; " + ", ".join(rng_of(d, C.mask.shape[d] // 2) for d in others[1:])
+    if len(picks) > 1:
+        fig.suptitle(head, fontsize=10)
     for ax, k in zip(axes[0], picks, strict=True):
         idx = [slice(None)] * C.dim
-        ret = "" if getattr(C, "steps", 1) == 1 else f", returns within {C.steps} steps"
-        title = f"C: {C.n_cells} cells, {100 * C.volume_fraction:.1f}% of the free volume{ret}"
+        title = head if len(picks) == 1 else ""
         for j, d in enumerate(others):
             i = k if j == 0 else C.mask.shape[d] // 2
             idx[d] = i
-            title += f"\n{names[d]} in [{C.edges[d][i]:.3g}, {C.edges[d][i + 1]:.3g}]" if j == 0 else ""
+            if j == 0:
+                title += ("\n" if title else "") + rng_of(d, i)
         sl = C.mask[tuple(idx)]
         sl = sl if a < b else sl.T
         ax.pcolormesh(C.edges[a], C.edges[b], sl.T.astype(float), cmap="Greens", vmin=0, vmax=1.6, shading="flat")
