@@ -522,14 +522,21 @@ def cmd_invariant(args) -> int:
 
 
 def _say_retry(C, cells, sc) -> None:
-    """One line when the defaults' second try (finer cells where the obstacles are) gave the set."""
-    if list(C.cells.base) == list(cells):
+    """One line on the defaults' second try (finer cells where the obstacles are), when there was one."""
+    tried = C.second_try
+    if tried is None:
         return
     n_x = sc.state_box.dim
     names = (sc.model or {}).get("state_names") or [f"x{d}" for d in range(n_x)]
-    finer = [names[d] for d in range(n_x) if C.cells.base[d] != cells[d]]
-    print(f"rrtguard: invariant: {' x '.join(map(str, cells))} cells gave a set under half of X or without the "
-          f"start; twice the cells in the obstacles' dimensions ({', '.join(finer)}) gave more")
+    finer = ", ".join(names[d] for d in range(n_x) if tried["cells"][d] != cells[d])
+    head = (f"rrtguard: invariant: {' x '.join(map(str, cells))} cells gave a set under half of X or without the "
+            f"start, so twice the cells in the obstacles' dimensions ({finer}) were tried")
+    if tried["kept"]:
+        print(f"{head}: they gave more (kept)")
+    elif tried["volume_fraction"] is None:
+        print(f"{head}: not computed ({tried['why']})")
+    else:
+        print(f"{head}: they gave {tried['volume_fraction']:.3f}, no more (the first set kept)")
 
 
 def _solver_margin(platform) -> float:

@@ -47,8 +47,10 @@ def test_a_useless_set_is_computed_again_with_finer_cells_where_the_obstacles_ar
     assert dflt.useful(C, np.array([1.0, 1.0, 0.0, 0.0])) and C.volume_fraction > first.volume_fraction
     assert C.verify(NET, U, EX, EU, [PILLAR]) == []
     assert C.seconds >= first.seconds                    # both runs counted
+    assert C.second_try["kept"] and C.second_try["cells"] == [24, 24, 4, 4]
 
 
 def test_a_useful_set_is_not_computed_again():
     C = _run(True, cells=(24, 24, 4, 4))
     assert list(C.cells.base) == [24, 24, 4, 4] and dflt.useful(C, np.array([1.0, 1.0, 0.0, 0.0]))
+    assert C.second_try is None

@@ -128,6 +128,8 @@ class InvariantSet:
         self.separation, self.fp, self.eps_y = float(separation), dict(fp), np.asarray(eps_y, dtype=np.float64)
         self.free_volume, self.seconds, self.iterations = float(free_volume), float(seconds), int(iterations)
         self.cut = 0        # cells that left C unsearched when compute's time limit was reached
+        #: ``invariant_defaults.compute``'s second try with finer cells, when it made one (a dict), else None
+        self.second_try = None
         #: what each witness chain starts from (``invariant_compute.HULLS``): "measured" Y^(c), or "in C" the hull
         #: of Y^(c) cap C (then the theorem also needs the first measured box inside C)
         self.hull = "measured"

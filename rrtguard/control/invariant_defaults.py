@@ -107,7 +107,8 @@ def compute(model, state_box, control_box, eps_x, eps_u, eps_y, obstacles, *, ce
     within ``STEPS``; the choice is made on the base grid (no refinement: the cheap part).  ``retry``: when the
     set is not useful (``useful``), compute it once more with twice the cells in the obstacles' dims
     (``obstacle_dims``) and keep the better of the two (start inside first, then volume), if time, ``max_cells``
-    and memory allow.  The time limit covers every run."""
+    and memory allow; the set returned then has ``second_try`` (the cells tried, that set's volume fraction or why
+    it was not computed, and whether it was kept).  The time limit covers every run."""
     from .invariant import InvariantSet
 
     t0 = time.perf_counter()
@@ -131,10 +132,13 @@ def compute(model, state_box, control_box, eps_x, eps_u, eps_y, obstacles, *, ce
         finer = [int(c) * (2 if d in dims else 1) for d, c in enumerate(cells)]
         try:
             D = run(k, left(), levels, finer)
-        except ValueError:   # past max_cells or the memory budget: keep the first set
-            D = None
+        except ValueError as exc:   # past max_cells or the memory budget: keep the first set
+            D, why = None, str(exc).removeprefix("InvariantSet.compute: ")
         score = lambda S: (start is None or bool(S.contains(start)), S.volume_fraction)
-        if D is not None and score(D) > score(C):
+        tried = {"cells": finer, "volume_fraction": None if D is None else D.volume_fraction,
+                 "kept": D is not None and score(D) > score(C), "why": None if D is not None else why}
+        if tried["kept"]:
             C = D
+        C.second_try = tried
     C.seconds = time.perf_counter() - t0
     return C
