@@ -54,3 +54,19 @@ def test_a_useful_set_is_not_computed_again():
     C = _run(True, cells=(24, 24, 4, 4))
     assert list(C.cells.base) == [24, 24, 4, 4] and dflt.useful(C, np.array([1.0, 1.0, 0.0, 0.0]))
     assert C.second_try is None
+
+
+def test_the_cli_says_what_the_second_try_gave(capsys):
+    from types import SimpleNamespace
+
+    from rrtguard.cli import _say_retry
+    sc = SimpleNamespace(state_box=X, model={"state_names": ["p_x", "p_y", "v_x", "v_y"]})
+    said = []
+    for tried in (None, {"cells": [24, 24, 4, 4], "volume_fraction": 0.61, "kept": True, "why": None},
+                  {"cells": [24, 24, 4, 4], "volume_fraction": 0.01, "kept": False, "why": None},
+                  {"cells": [24, 24, 4, 4], "volume_fraction": None, "kept": False, "why": "past --max-cells"}):
+        _say_retry(SimpleNamespace(second_try=tried), [12, 12, 4, 4], sc)
+        said.append(capsys.readouterr().out)
+    assert said[0] == ""
+    assert all(s.count("\n") == 1 and "12 x 12 x 4 x 4" in s and "(p_x, p_y)" in s for s in said[1:])
+    assert "kept" in said[1] and "0.010, no more (the first set kept)" in said[2] and "past --max-cells" in said[3]
