@@ -332,11 +332,11 @@ def maps_rows(args):
         sep = 2 * solver_margin(p.model, sc.state_box, sc.control_box, p.eps_x, p.eps_u)
         C = dflt.compute(p.model, sc.state_box, sc.control_box, p.eps_x, p.eps_u, sc.eps_y, p.guard_obstacles,
                          cells=cells, controls=controls, levels=levels, start=sc.start, periodic=sc.periodic,
-                         separation=sep, time_limit=args.time_limit, progress=False)
+                         separation=sep, time_limit=args.time_limit, progress=False, retry=True)
         truth = _truth(sc, p.model, p.eps_x)
         k = kernel_estimate(sc, p.model, truth, p.guard_obstacles, lqr=sc.path.stem == "cartpole")
         depth = int(C.cells.level.max(initial=0))
-        print(f"| {sc.path.stem} | {C.n_cells:,} / {C.n_leaves:,} ({' x '.join(map(str, cells))}, {depth}) | "
+        print(f"| {sc.path.stem} | {C.n_cells:,} / {C.n_leaves:,} ({' x '.join(map(str, C.cells.base))}, {depth}) | "
               f"{C.steps} | {C.seconds:.0f} | {C.volume_fraction:.3f} | {k:.3f} |", flush=True)
         results.append((sc, p, C, truth if sc.path.stem in ("mountain_car", "cartpole") else None))
     print(f"\ntheorem's policy from states of C, {args.episodes} episodes x {args.steps} steps per row")

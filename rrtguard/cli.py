@@ -536,7 +536,8 @@ def _say_retry(C, cells, sc) -> None:
     elif tried["volume_fraction"] is None:
         print(f"{head}: not computed ({tried['why']})")
     else:
-        print(f"{head}: they gave {tried['volume_fraction']:.3f}, no more (the first set kept)")
+        cut = f" ({tried['cut']:,} cells cut at the time limit)" if tried.get("cut") else ""
+        print(f"{head}: they gave {tried['volume_fraction']:.3f}{cut}, no more (the first set kept)")
 
 
 def _solver_margin(platform) -> float:

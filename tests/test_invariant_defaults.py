@@ -47,7 +47,7 @@ def test_a_useless_set_is_computed_again_with_finer_cells_where_the_obstacles_ar
     assert dflt.useful(C, np.array([1.0, 1.0, 0.0, 0.0])) and C.volume_fraction > first.volume_fraction
     assert C.verify(NET, U, EX, EU, [PILLAR]) == []
     assert C.seconds >= first.seconds                    # both runs counted
-    assert C.second_try["kept"] and C.second_try["cells"] == [24, 24, 4, 4]
+    assert C.second_try["kept"] and C.second_try["cells"] == [24, 24, 4, 4] and C.second_try["cut"] == 0
 
 
 def test_a_useful_set_is_not_computed_again():
@@ -63,10 +63,10 @@ def test_the_cli_says_what_the_second_try_gave(capsys):
     sc = SimpleNamespace(state_box=X, model={"state_names": ["p_x", "p_y", "v_x", "v_y"]})
     said = []
     for tried in (None, {"cells": [24, 24, 4, 4], "volume_fraction": 0.61, "kept": True, "why": None},
-                  {"cells": [24, 24, 4, 4], "volume_fraction": 0.01, "kept": False, "why": None},
+                  {"cells": [24, 24, 4, 4], "volume_fraction": 0.01, "kept": False, "why": None, "cut": 1200},
                   {"cells": [24, 24, 4, 4], "volume_fraction": None, "kept": False, "why": "past --max-cells"}):
         _say_retry(SimpleNamespace(second_try=tried), [12, 12, 4, 4], sc)
         said.append(capsys.readouterr().out)
     assert said[0] == ""
     assert all(s.count("\n") == 1 and "12 x 12 x 4 x 4" in s and "(p_x, p_y)" in s for s in said[1:])
-    assert "kept" in said[1] and "0.010, no more (the first set kept)" in said[2] and "past --max-cells" in said[3]
+    assert "kept" in said[1] and "0.010 (1,200 cells cut at the time limit), no more" in said[2] and "past --max-cells" in said[3]

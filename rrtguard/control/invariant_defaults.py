@@ -108,7 +108,7 @@ def compute(model, state_box, control_box, eps_x, eps_u, eps_y, obstacles, *, ce
     set is not useful (``useful``), compute it once more with twice the cells in the obstacles' dims
     (``obstacle_dims``) and keep the better of the two (start inside first, then volume), if time, ``max_cells``
     and memory allow; the set returned then has ``second_try`` (the cells tried, that set's volume fraction or why
-    it was not computed, and whether it was kept).  The time limit covers every run."""
+    it was not computed, the cells it cut at the time limit, and whether it was kept).  The time limit covers every run."""
     from .invariant import InvariantSet
 
     t0 = time.perf_counter()
@@ -136,7 +136,8 @@ def compute(model, state_box, control_box, eps_x, eps_u, eps_y, obstacles, *, ce
             D, why = None, str(exc).removeprefix("InvariantSet.compute: ")
         score = lambda S: (start is None or bool(S.contains(start)), S.volume_fraction)
         tried = {"cells": finer, "volume_fraction": None if D is None else D.volume_fraction,
-                 "kept": D is not None and score(D) > score(C), "why": None if D is not None else why}
+                 "kept": D is not None and score(D) > score(C), "why": None if D is not None else why,
+                 "cut": 0 if D is None else D.cut}
         if tried["kept"]:
             C = D
         C.second_try = tried
