@@ -102,8 +102,9 @@ def test_a_time_limit_is_per_call_not_a_total_over_the_backends_life():
     """HiGHS 1.16 measures an LP's time_limit on the object's clock, which runs across every run() and is never
     reset: a backend that passed the call's limit as is stopped every LP at once after that much LP time in total
     (under a 100 ms deadline the unicycle's phase LPs all timed out after a few steps).  The same LP (a horizon-3
-    step MILP relaxed) 40 times under a limit of a few solves' time: optimal every time, the same objective; and
-    a MILP's limit still stops that MILP (HiGHS times a MIP from its own start)."""
+    step MILP relaxed) under a limit of a few solves' time, again and again until together they ran past three
+    limits: optimal every time, the same objective; and a MILP's limit still stops that MILP (HiGHS times a MIP
+    from its own start)."""
     import dataclasses
     import time
 
@@ -116,16 +117,20 @@ def test_a_time_limit_is_per_call_not_a_total_over_the_backends_life():
     data = milp.assemble(milp.step_data(meas.lower, meas.upper, np.tile(p["x_ref"], (3, 1)), None)[0], False)
     lp = dataclasses.replace(data, integer=np.zeros_like(data.integer))
     b = make_backend("highs", SolverOptions(time_limit=None))
-    t0 = time.perf_counter()
-    first = b.solve(lp)
-    one = time.perf_counter() - t0
+    first, one = b.solve(lp), 0.0
     assert first.status == "optimal"
+    for _ in range(3):                     # the slowest of a few solves: a loaded machine must not fail the test
+        t0 = time.perf_counter()
+        b.solve(lp)
+        one = max(one, time.perf_counter() - t0)
     limit = 4 * one + 0.005
-    for _ in range(40):
+    for n in range(1000):                  # until the solves together ran well past one call's limit
         out = b.solve(lp, time_limit=limit)
         assert out.status == "optimal", out.message
         assert abs(out.objective - first.objective) <= 1e-9 * (1 + abs(first.objective))
-    assert b.h.getRunTime() > 2 * limit    # the solves together ran past one call's limit
+        if n >= 40 and b.h.getRunTime() > 3 * limit:
+            break
+    assert b.h.getRunTime() > 3 * limit
     t0 = time.perf_counter()
     out = b.solve(data, time_limit=0.02)   # this MILP takes far longer than 20 ms
     assert out.status == "timeout" and time.perf_counter() - t0 < 0.5
