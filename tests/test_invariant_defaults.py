@@ -69,4 +69,5 @@ def test_the_cli_says_what_the_second_try_gave(capsys):
         said.append(capsys.readouterr().out)
     assert said[0] == ""
     assert all(s.count("\n") == 1 and "12 x 12 x 4 x 4" in s and "(p_x, p_y)" in s for s in said[1:])
-    assert "kept" in said[1] and "0.010 (1,200 cells cut at the time limit), no more" in said[2] and "past --max-cells" in said[3]
+    assert "kept" in said[1] and "0.010 (1,200 cells cut at the time limit), no more" in said[2]
+    assert "past --max-cells" in said[3]

@@ -108,7 +108,8 @@ def compute(model, state_box, control_box, eps_x, eps_u, eps_y, obstacles, *, ce
     set is not useful (``useful``), compute it once more with twice the cells in the obstacles' dims
     (``obstacle_dims``) and keep the better of the two (start inside first, then volume), if time, ``max_cells``
     and memory allow; the set returned then has ``second_try`` (the cells tried, that set's volume fraction or why
-    it was not computed, the cells it cut at the time limit, and whether it was kept).  The time limit covers every run."""
+    it was not computed, the cells it cut at the time limit, and whether it was kept).  The time limit covers every
+    run."""
     from .invariant import InvariantSet
 
     t0 = time.perf_counter()
