@@ -14,9 +14,10 @@ per noise scaling the best gain of a small search (the largest s_inf / X half-wi
 sampled volume fraction of X, and rollouts from states of the set with the net plus model error at the corners and
 with Gymnasium's own step as the true system (measurements and actuator noise at the corners of their boxes).
 
-What it leaves out (why it is a prototype): the net's nonlinearity over the set (its interval image is within 3 %
-of the linear one, README), a sound (outward-rounded) bound of it, and the guard side -- a certified box inside a
-polytope is a linear constraint, not yet a tier.
+What it leaves out (why it is a prototype): the net's nonlinearity over the set -- printed as its sampled distance
+from the linearisation, and the set recomputed with that distance added to eps_x (a global remainder bound; a
+sound version needs it bounded, not sampled) --, outward rounding, and the guard side (a certified box inside a
+polytope is a linear constraint, not yet a tier).
 
     python benchmarks/cartpole_mrpi.py [--rollouts 300] [--steps 1000]
 """
@@ -54,9 +55,9 @@ def lqr(A, B, q, r):
     return -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
 
 
-def spread(A, B, K, ey, steps=2000):
+def spread(A, B, K, ey, steps=2000, ex=EX):
     """Per step j: the powers A_cl^j and the worst-case spreads s_j (state) and s_j^u (control), j = 0..steps-1."""
-    Acl, noise = A + B @ K, np.abs(A) @ ey + np.abs(B).ravel() * EU + EX + ey
+    Acl, noise = A + B @ K, np.abs(A) @ ey + np.abs(B).ravel() * EU + ex + ey
     M, sx, su = np.eye(4), np.zeros(4), 0.0
     for _ in range(steps):
         yield M, sx.copy(), su
@@ -70,11 +71,20 @@ def best_gain(A, B, ey):
     return min(GAINS, key=score), min(map(score, GAINS))
 
 
-def kept(A, B, K, ey, pts):
+def kept(A, B, K, ey, pts, ex=EX):
     ok = np.ones(len(pts), bool)
-    for M, sx, su in spread(A, B, K, ey, 1500):
+    for M, sx, su in spread(A, B, K, ey, 1500, ex):
         ok &= (np.abs(pts @ M.T) + sx + ey <= HI).all(1) & (np.abs(pts @ (K @ M).T).ravel() + su + EU <= U_MAX)
     return ok
+
+
+def linearisation_gap(net, A, B, K, states, rng):
+    """The net's largest distance from its linearisation over sampled states of the set (measured centres within
+    eps_y, controls near K y^): what a sound version would have to add to the noise, bounded instead of sampled."""
+    y = states + rng.uniform(-EY, EY, states.shape)
+    u = np.clip(y @ K.T + rng.uniform(-2 * EU, 2 * EU, (len(y), 1)), -U_MAX, U_MAX)
+    f0 = net.step(np.zeros((1, 4)), np.zeros((1, 1)))[0]
+    return np.abs(net.step(y, u) - (f0 + y @ A.T + u @ B.T)).max(0)
 
 
 def rollouts(net, K, starts, steps, rng, gym_step=None):
@@ -110,6 +120,10 @@ def main():
         sets[scale] = (K, pts[ok])
         print(f"| x {scale} | {g[0]}, {g[1]} | {s:.3f} | {ok.mean():.4f} |", flush=True)
     K, inside = sets[1.0]
+    gap = linearisation_gap(net, A, B, K, inside, rng)
+    with_gap = kept(A, B, K, EY, pts, EX + gap).mean()
+    print(f"the net's distance from its linearisation over the set (sampled): {np.array2string(gap, precision=5)}; "
+          f"added to eps_x, the set is {with_gap:.4f} of X")
     starts = inside[: a.rollouts]
     spec = importlib.util.spec_from_file_location("cartpole_gym", ROOT / "maps" / "cartpole_gym.py")
     mod = importlib.util.module_from_spec(spec)
