@@ -15,7 +15,7 @@ sampled volume fraction of X, and rollouts from states of the set with the net p
 with Gymnasium's own step as the true system (measurements and actuator noise at the corners of their boxes).
 
 What it leaves out (why it is a prototype): the net's nonlinearity over the set -- printed as its sampled distance
-from the linearisation, and the set recomputed with that distance added to eps_x (a global remainder bound; a
+from the linearisation over X x U, and the set recomputed with that distance added to eps_x (a global remainder; a
 sound version needs it bounded, not sampled) --, outward rounding, and the guard side (a certified box inside a
 polytope is a linear constraint, not yet a tier).
 
@@ -78,11 +78,11 @@ def kept(A, B, K, ey, pts, ex=EX):
     return ok
 
 
-def linearisation_gap(net, A, B, K, states, rng):
-    """The net's largest distance from its linearisation over sampled states of the set (measured centres within
-    eps_y, controls near K y^): what a sound version would have to add to the noise, bounded instead of sampled."""
-    y = states + rng.uniform(-EY, EY, states.shape)
-    u = np.clip(y @ K.T + rng.uniform(-2 * EU, 2 * EU, (len(y), 1)), -U_MAX, U_MAX)
+def linearisation_gap(net, A, B, states, rng):
+    """The net's largest distance from its linearisation over sampled states and controls (all of U): what a sound
+    version would have to add to the noise, bounded instead of sampled."""
+    y = states
+    u = rng.uniform(-U_MAX, U_MAX, (len(y), 1))
     f0 = net.step(np.zeros((1, 4)), np.zeros((1, 1)))[0]
     return np.abs(net.step(y, u) - (f0 + y @ A.T + u @ B.T)).max(0)
 
@@ -110,20 +110,22 @@ def main():
     A, B = linearise(net)
     rng = np.random.default_rng(0)
     pts = rng.uniform(-HI, HI, (400_000, 4))
-    print("| eps_y | gain (Q weights, R) | s_inf / X half-width, worst dim | set, fraction of X (sampled) |\n"
-          "|---|---|---|---|")
+    gap = linearisation_gap(net, A, B, pts, rng)   # over all of X x U: the loop stays in X
+    print(f"the net's distance from its linearisation over X x U (sampled): {np.array2string(gap, precision=5)}\n")
+    print("| eps_y | gain (Q weights, R) | s_inf / X half-width, worst dim | set, linearised | set, that distance "
+          "added to eps_x |\n|---|---|---|---|---|")
     sets = {}
     for scale in (1.0, 0.5):
-        g, s = best_gain(A, B, EY * scale)
-        K = lqr(A, B, *g)
-        ok = kept(A, B, K, EY * scale, pts)
-        sets[scale] = (K, pts[ok])
-        print(f"| x {scale} | {g[0]}, {g[1]} | {s:.3f} | {ok.mean():.4f} |", flush=True)
+        best, _ = best_gain(A, B, EY * scale)
+        for g in (best, ((1, 1, 1, 1), 0.01)):
+            K = lqr(A, B, *g)
+            *_, (M, sx, su) = spread(A, B, K, EY * scale)
+            ok = kept(A, B, K, EY * scale, pts)
+            sets.setdefault(scale, (K, pts[ok]))
+            with_gap = kept(A, B, K, EY * scale, pts, EX + gap).mean()
+            print(f"| x {scale} | {g[0]}, {g[1]} | {max((sx / HI).max(), (su + EU) / U_MAX):.3f} | {ok.mean():.4f} | "
+                  f"{with_gap:.4f} |", flush=True)
     K, inside = sets[1.0]
-    gap = linearisation_gap(net, A, B, K, inside, rng)
-    with_gap = kept(A, B, K, EY, pts, EX + gap).mean()
-    print(f"the net's distance from its linearisation over the set (sampled): {np.array2string(gap, precision=5)}; "
-          f"added to eps_x, the set is {with_gap:.4f} of X")
     starts = inside[: a.rollouts]
     spec = importlib.util.spec_from_file_location("cartpole_gym", ROOT / "maps" / "cartpole_gym.py")
     mod = importlib.util.module_from_spec(spec)
