@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ReluMLP", "LayerBounds", "interval_affine", "robot_net", "double_integrator_net"]
+__all__ = ["ReluMLP", "LayerBounds", "interval_affine", "robot_net", "double_integrator_net", "double_integrator_axes"]
 
 _U = np.finfo(np.float64).eps / 2  # unit roundoff 2^-53
 
@@ -270,3 +270,16 @@ def double_integrator_net(dt: float = 0.1, v_max: float = 1.0, offset: float = 5
     W3 = np.array([[1.0, -dt], [0.0, -1.0]])
     b3 = np.array([-c + dt * vm, vm])
     return ReluMLP([(W1, b1), (W2, b2), (W3, b3)], name="double integrator net")
+
+
+def double_integrator_axes(n_axes: int, dt: float = 0.1, v_max: float = 1.0, name: str | None = None) -> ReluMLP:
+    """``n_axes`` decoupled copies of ``double_integrator_net``, exactly, block-diagonal, with states and controls
+    ordered by type: x = (p_1 .. p_n, v_1 .. v_n), u = (a_1 .. a_n)."""
+    n = int(n_axes)
+    layers = [(np.kron(np.eye(n), W), np.tile(b, n)) for W, b in double_integrator_net(dt=dt, v_max=v_max).layers]
+    axis_major_in = [c * n + a for a in range(n) for c in range(3)]   # (p1 v1 a1 p2 ...) <- (p1 .. v1 .. a1 ..)
+    W0, b0 = layers[0]
+    out = [2 * a + c for c in range(2) for a in range(n)]              # (p1 v1 p2 v2 ...) -> (p1 .. v1 ..)
+    WL, bL = layers[-1]
+    return ReluMLP([(W0[:, np.argsort(axis_major_in)], b0), *layers[1:-1], (WL[out], bL[out])],
+                   name=name or f"{n}-axis double integrator net")

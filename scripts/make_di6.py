@@ -10,18 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from rrtguard.model import ReluMLP, double_integrator_net
+from rrtguard.model import ReluMLP, double_integrator_axes
 
 
 def di6_net() -> ReluMLP:
-    """Three copies of the 1-D net, block-diagonal, inputs and outputs reordered to (p, v, a) by state type."""
-    layers = [(np.kron(np.eye(3), W), np.tile(b, 3)) for W, b in double_integrator_net(dt=0.1, v_max=1.0).layers]
-    axis_major_in = [0, 3, 6, 1, 4, 7, 2, 5, 8]     # (p1 v1 a1 p2 v2 a2 p3 v3 a3) <- (p1 p2 p3 v1 v2 v3 a1 a2 a3)
-    W0, b0 = layers[0]
-    W0 = W0[:, np.argsort(axis_major_in)]
-    out = [0, 2, 4, 1, 3, 5]                        # (p1 v1 p2 v2 p3 v3) -> (p1 p2 p3 v1 v2 v3)
-    WL, bL = layers[-1]
-    return ReluMLP([(W0, b0), layers[1], (WL[out], bL[out])], name="di6 net")
+    """Three copies of the 1-D net, block-diagonal, inputs and outputs ordered by state type."""
+    return double_integrator_axes(3, dt=0.1, v_max=1.0, name="di6 net")
 
 
 MAP = """# A 3-D double integrator (scripts/make_di6.py): 6 states, |a| <= 1 m/s^2, |v| <= 1 m/s, dt 0.1 s, exact net.

@@ -40,6 +40,20 @@ def test_shipped_net_is_the_saturated_double_integrator(seed):
     assert np.all(np.abs(net.step(x, u)[:, 2:]) <= 1.0 + 1e-12)   # the speed saturates
 
 
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(1, 4), st.floats(0.02, 0.2), st.floats(0.3, 3.0))
+def test_the_n_axis_net_is_n_saturated_double_integrators_ordered_by_type(seed, n, dt, v_max):
+    from rrtguard.model import double_integrator_axes
+
+    net = double_integrator_axes(n, dt=dt, v_max=v_max)
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(np.r_[np.zeros(n), -1.5 * v_max * np.ones(n)], np.r_[10 * np.ones(n), 1.5 * v_max * np.ones(n)],
+                    (64, 2 * n))
+    u = rng.uniform(-3, 3, (64, n))
+    v = np.clip(x[:, n:] + dt * u, -v_max, v_max)
+    np.testing.assert_allclose(net.step(x, u), np.c_[x[:, :n] + dt * v, v], atol=1e-9, rtol=0)
+
+
 @settings(max_examples=25, deadline=None)
 @given(st.integers(0, 2**31 - 1))
 def test_step_reach_of_a_linear_net(seed):

@@ -6,21 +6,9 @@ import numpy as np
 
 from rrtguard.boxes import Box
 from rrtguard.control import invariant_defaults as dflt
-from rrtguard.model import ReluMLP, double_integrator_net
+from rrtguard.model import double_integrator_axes
 
-
-def _two_axes() -> ReluMLP:
-    """(p_x, p_y, v_x, v_y), (a_x, a_y): two copies of the exact 1-D double integrator net, block-diagonal."""
-    one = double_integrator_net(dt=0.1, v_max=1.0)
-    layers = [(np.kron(np.eye(2), W), np.tile(b, 2)) for W, b in one.layers]
-    W0, b0 = layers[0]
-    W0 = W0[:, np.argsort([0, 2, 4, 1, 3, 5])]      # inputs (p1 v1 a1 p2 v2 a2) <- (p1 p2 v1 v2 a1 a2)
-    WL, bL = layers[-1]
-    out = [0, 2, 1, 3]                             # outputs (p1 v1 p2 v2) -> (p1 p2 v1 v2)
-    return ReluMLP([(W0, b0), layers[1], (WL[out], bL[out])])
-
-
-NET = _two_axes()
+NET = double_integrator_axes(2)   # (p_x, p_y, v_x, v_y), (a_x, a_y)
 X = Box([0.0, 0.0, -1.0, -1.0], [6.0, 6.0, 1.0, 1.0])
 U = Box([-1.0, -1.0], [1.0, 1.0])
 EX, EU, EY = np.full(4, 0.002), np.full(2, 0.01), np.full(4, 0.005)

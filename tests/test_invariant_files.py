@@ -216,19 +216,9 @@ def test_a_six_state_system_at_default_cells_fits_the_budget(tmp_path):
 
 def _six_state_map(folder: Path) -> Path:
     """A 3-D double integrator (x = p, v in R^3, u = a), exact net as the 1-D one per axis."""
-    from rrtguard.model import ReluMLP
+    from rrtguard.model import double_integrator_axes
 
-    one = double_integrator_net(dt=0.1, v_max=1.0)
-    Ws = []
-    for (W, b) in one.layers:   # block-diagonal over 3 axes, inputs reordered to (p1 p2 p3 v1 v2 v3 a1 a2 a3)
-        Ws.append((np.kron(np.eye(3), W), np.tile(b, 3)))
-    perm_in = [0, 3, 6, 1, 4, 7, 2, 5, 8]   # axis-major (p, v, a) per axis -> state-major
-    W0, b0 = Ws[0]
-    inv = np.argsort(perm_in)
-    W0 = W0[:, inv]
-    out_perm = [0, 2, 4, 1, 3, 5]           # axis-major (p, v) outputs -> (p1 p2 p3 v1 v2 v3)
-    WL, bL = Ws[-1]
-    net = ReluMLP([(W0, b0), Ws[1], (WL[out_perm], bL[out_perm])])
+    net = double_integrator_axes(3, dt=0.1, v_max=1.0)
     net.save(folder / "di6.npz")
     (folder / "di6.toml").write_text(
         'system = "custom"\n[model]\nfile = "di6.npz"\nplane = [0, 1]\n[bounds]\n'
