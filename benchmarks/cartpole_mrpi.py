@@ -64,11 +64,15 @@ def spread(A, B, K, ey, steps=2000, ex=EX):
         sx, su, M = sx + np.abs(M) @ noise, su + (np.abs(K @ M) @ noise).item(), Acl @ M
 
 
+def spread_ratio(A, B, K, ey):
+    """The worst-case spread for good over X's half-width, worst dimension (the control's over U's with it)."""
+    *_, (_, sx, su) = spread(A, B, K, ey)
+    return max((sx / HI).max(), (su + EU) / U_MAX)
+
+
 def best_gain(A, B, ey):
-    def score(g):
-        *_, (M, sx, su) = spread(A, B, lqr(A, B, *g), ey)
-        return max((sx / HI).max(), (su + EU) / U_MAX)
-    return min(GAINS, key=score), min(map(score, GAINS))
+    """The gain of ``GAINS`` whose spread ratio is least, and that ratio."""
+    return min(((g, spread_ratio(A, B, lqr(A, B, *g), ey)) for g in GAINS), key=lambda t: t[1])
 
 
 def kept(A, B, K, ey, pts, ex=EX):
@@ -81,10 +85,9 @@ def kept(A, B, K, ey, pts, ex=EX):
 def linearisation_gap(net, A, B, states, rng):
     """The net's largest distance from its linearisation over sampled states and controls (all of U): what a sound
     version would have to add to the noise, bounded instead of sampled."""
-    y = states
-    u = rng.uniform(-U_MAX, U_MAX, (len(y), 1))
+    u = rng.uniform(-U_MAX, U_MAX, (len(states), 1))
     f0 = net.step(np.zeros((1, 4)), np.zeros((1, 1)))[0]
-    return np.abs(net.step(y, u) - (f0 + y @ A.T + u @ B.T)).max(0)
+    return np.abs(net.step(states, u) - (f0 + states @ A.T + u @ B.T)).max(0)
 
 
 def rollouts(net, K, starts, steps, rng, gym_step=None):
@@ -119,11 +122,10 @@ def main():
         best, _ = best_gain(A, B, EY * scale)
         for g in (best, ((1, 1, 1, 1), 0.01)):
             K = lqr(A, B, *g)
-            *_, (M, sx, su) = spread(A, B, K, EY * scale)
             ok = kept(A, B, K, EY * scale, pts)
             sets.setdefault(scale, (K, pts[ok]))
             with_gap = kept(A, B, K, EY * scale, pts, EX + gap).mean()
-            print(f"| x {scale} | {g[0]}, {g[1]} | {max((sx / HI).max(), (su + EU) / U_MAX):.3f} | {ok.mean():.4f} | "
+            print(f"| x {scale} | {g[0]}, {g[1]} | {spread_ratio(A, B, K, EY * scale):.3f} | {ok.mean():.4f} | "
                   f"{with_gap:.4f} |", flush=True)
     K, inside = sets[1.0]
     starts = inside[: a.rollouts]

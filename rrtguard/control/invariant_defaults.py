@@ -131,14 +131,14 @@ def compute(model, state_box, control_box, eps_x, eps_u, eps_y, obstacles, *, ce
     dims = obstacle_dims(state_box, obstacles)
     if retry and dims and not useful(C, start) and left() > 0.1 * time_limit:
         finer = [int(c) * (2 if d in dims else 1) for d, c in enumerate(cells)]
+        D, why = None, None
         try:
             D = run(k, left(), levels, finer)
         except ValueError as exc:   # past max_cells or the memory budget: keep the first set
-            D, why = None, str(exc).removeprefix("InvariantSet.compute: ")
+            why = str(exc).removeprefix("InvariantSet.compute: ")
         score = lambda S: (start is None or bool(S.contains(start)), S.volume_fraction)
         tried = {"cells": finer, "volume_fraction": None if D is None else D.volume_fraction,
-                 "kept": D is not None and score(D) > score(C), "why": None if D is not None else why,
-                 "cut": 0 if D is None else D.cut}
+                 "kept": D is not None and score(D) > score(C), "why": why, "cut": 0 if D is None else D.cut}
         if tried["kept"]:
             C = D
         C.second_try = tried
