@@ -7,15 +7,16 @@ from .boxes import Box
 from .model import ReluMLP
 
 __all__ = ["Box", "ReluMLP", "SafetyGuard", "GuardOptions", "GuardProblem", "GuardResult", "GuardStatus",
-           "MeasuredSet", "InvariantSet", "guard_from_map", "load_model",
-           "load_model_with_extras", "save_onnx", "load_scenario", "make_platform", "track", "fit"]
+           "MeasuredSet", "InvariantSet", "PolytopeSet", "PolytopePolicy", "design_polytope", "guard_from_map",
+           "load_model", "load_model_with_extras", "save_onnx", "load_scenario", "make_platform", "track", "fit"]
 __version__ = "0.1.0"
 
 
 _LAZY = {"SafetyGuard": "control.guard", "GuardOptions": "control.ladder", "GuardProblem": "control.problem",
          "GuardResult": "control.result", "GuardStatus": "control.result", "InvariantSet": "control.invariant",
          "MeasuredSet": "measurement", "load_scenario": "systems", "make_platform": "systems", "track": "tracking",
-         "guard_from_map": "systems",
+         "guard_from_map": "systems", "PolytopeSet": "control.polytope", "PolytopePolicy": "control.polytope_policy",
+         "design_polytope": "control.polytope_design",
          "load_model": "io", "load_model_with_extras": "io", "save_onnx": "io", "fit": "learning.fit"}
 
 

@@ -1,0 +1,123 @@
+"""Polytope-set files (.npz): written atomically, read as data only, re-proven before use.
+
+``save(P, path)`` writes every field (no pickles).  ``load(path, model, cls)`` reads them (``allow_pickle=False``),
+checks each (names, shapes, finite, in range: one ValueError ``"{path}: field ..."``), that the file was proven for
+this network, and then proves the claim again (``polytope_verify.verify``, about 10 s on the cart-pole): a file
+edited by hand is never trusted, whatever it says its slack was.  A proof is cached per file content in this
+process.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..boxes import Box
+
+__all__ = ["save", "load", "KIND"]
+
+KIND = "rrtguard polytope set v1"
+_VECTORS = ("x0", "u0", "x_lo", "x_hi", "u_lo", "u_hi", "eps_x", "eps_y", "eps_u")
+_SCALARS = ("separation", "slack", "volume_fraction", "seconds")
+_NAN_OK = ("slack", "volume_fraction", "seconds")
+_PROVEN: dict = {}
+
+
+def _arrays(P) -> dict[str, np.ndarray]:
+    return {"kind": np.array(KIND), "H": P.H, "h": P.h, "K": P.K, "x0": P.x0, "u0": P.u0,
+            "x_lo": P.state_box.lower, "x_hi": P.state_box.upper, "u_lo": P.control_box.lower,
+            "u_hi": P.control_box.upper, "eps_x": P.eps_x, "eps_y": P.eps_y, "eps_u": P.eps_u,
+            "model_digest": np.array(P.model_digest), **{k: np.array(float(getattr(P, k))) for k in _SCALARS}}
+
+
+def save(P, path) -> None:
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=f".{path.name}.", suffix=".npz")
+    os.close(fd)
+    try:
+        np.savez(tmp, **_arrays(P))
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _content_digest(a: dict) -> str:
+    h = hashlib.sha256()
+    for k in sorted(a):
+        v = np.asarray(a[k])
+        h.update(k.encode())
+        h.update(str(v.dtype).encode() + str(v.shape).encode())
+        h.update(v.tobytes())
+    return h.hexdigest()
+
+
+def is_polytope_file(path) -> bool:
+    """A probe: True for a readable .npz whose 'kind' is ours; anything else (unreadable, empty, corrupt, a cell
+    set) is for the cell sets' loader to name."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return "kind" in z.files and z["kind"].dtype.kind == "U" and str(z["kind"]) == KIND
+    except Exception:   # noqa: BLE001 -- np.load raises OSError, ValueError, EOFError, BadZipFile, ...
+        return False
+
+
+def load(path, model, cls):
+    """The set (of class ``cls``, ``PolytopeSet``) in ``path``, proven again for ``model``; ValueError
+    ``"{path}: ..."`` on any defect."""
+    from .invariant import fingerprints
+    from .polytope_verify import verify
+
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            a = {k: z[k] for k in z.files}
+    except Exception as e:   # noqa: BLE001 -- OSError, ValueError, EOFError, BadZipFile, ...: one message
+        raise ValueError(f"{path}: not a readable .npz polytope set ({e})") from None
+    if "kind" not in a or a["kind"].dtype.kind != "U" or str(a["kind"]) != KIND:
+        raise ValueError(f"{path}: field 'kind': not a polytope set file (expected {KIND!r})")
+    need = ("H", "h", "K", "model_digest") + _VECTORS + _SCALARS
+    for k in need:
+        if k not in a:
+            raise ValueError(f"{path}: field '{k}' is missing")
+    for k in ("H", "h", "K") + _VECTORS + _SCALARS:
+        ok = a[k].dtype.kind in "fi" and (k in _NAN_OK or np.isfinite(a[k]).all())   # records may be NaN
+        if not ok:
+            raise ValueError(f"{path}: field '{k}' must hold finite numbers")
+    H, h, K = (np.asarray(a[k], float) for k in ("H", "h", "K"))
+    n, m = a["x0"].size, a["u0"].size
+    shapes = {"H": (H.shape[0], n), "h": (H.shape[0],), "K": (m, n), "x_lo": (n,), "x_hi": (n,), "u_lo": (m,),
+              "u_hi": (m,), "eps_x": (n,), "eps_y": (n,), "eps_u": (m,)}
+    for k, s in shapes.items():
+        if a[k].shape != s:
+            raise ValueError(f"{path}: field '{k}' has shape {a[k].shape}, expected {s}")
+    for k in ("eps_x", "eps_y", "eps_u"):
+        if (a[k] < 0).any():
+            raise ValueError(f"{path}: field '{k}' must be >= 0")
+    if not float(a["separation"]) > 0:
+        raise ValueError(f"{path}: field 'separation' must be > 0")
+    if H.shape[0] == 0:
+        raise ValueError(f"{path}: field 'H' has no faces")
+    try:
+        X, U = Box(a["x_lo"], a["x_hi"]), Box(a["u_lo"], a["u_hi"])
+    except ValueError as e:
+        raise ValueError(f"{path}: fields 'x_lo' / 'x_hi' / 'u_lo' / 'u_hi': {e}") from None
+    digest = fingerprints(model, X, U, a["eps_x"], a["eps_u"], a["eps_y"], [])["model"]
+    if str(a["model_digest"]) != digest:
+        raise ValueError(f"{path}: field 'model_digest': the set was proven for another network")
+    P = cls(H=H, h=h, x0=np.asarray(a["x0"], float), u0=np.asarray(a["u0"], float), K=K, state_box=X,
+                    control_box=U, eps_x=np.asarray(a["eps_x"], float), eps_y=np.asarray(a["eps_y"], float),
+                    eps_u=np.asarray(a["eps_u"], float), model_digest=digest, separation=float(a["separation"]),
+                    slack=float(a["slack"]), volume_fraction=float(a["volume_fraction"]), seconds=float(a["seconds"]))
+    key = _content_digest(a)
+    if key in _PROVEN:
+        return _PROVEN[key]
+    proof = verify(model, P)
+    if not proof.ok:
+        raise ValueError(f"{path}: the set's claim does not hold for this network ({proof.reason}): refused")
+    P = cls(**{**P.__dict__, "slack": proof.slack})
+    _PROVEN[key] = P
+    return P
