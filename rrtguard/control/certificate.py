@@ -9,7 +9,8 @@
 
 every operation rounded outward, so the box contains the exact real-number image of the input box (plus
 W_x).  It passes when the box lies in X and every obstacle is separated from it by more than ``margin``
-along some axis (eq. mip_out_unsafe; closed boxes, so touching fails).
+along some axis (eq. mip_out_unsafe; closed boxes, so touching fails), and, with a safe polytope P
+(``GuardProblem.faces``), every face of P by more than ``margin`` (``polytope.polytope_slack``).
 
 Why the margins suffice.  The MILP is solved against X shrunk and obstacles grown by the solver margin
 m_s (guard), with HiGHS feasibility and integrality tolerances tau = 1e-9.  A returned solution can
@@ -42,6 +43,7 @@ import numpy as np
 from ..boxes import Box, as_vector
 from ..measurement import MeasuredSet
 from ..symbolic import symbolic_boxes
+from .polytope import polytope_slack
 from .problem import GuardProblem
 
 __all__ = ["Certificate", "certify", "certify_plan", "certify_chain", "certify_box", "DEFAULT_MARGIN"]
@@ -103,6 +105,11 @@ def certify_box(problem: GuardProblem, lo_x, hi_x, u, margin: float | None = Non
     if not sep > margin:
         return Certificate(False, box, f"the certified box comes within {sep:.3g} of an obstacle "
                                        f"(needs separation > {margin:.3g})", sep)
+    if problem.faces is not None:   # a safe polytope P (``polytope``): every face by more than the margin
+        slack = polytope_slack(*problem.faces, lo, hi)
+        if not slack > margin:
+            return Certificate(False, box, f"the certified box leaves the safe polytope (slack {slack:.3g} <= margin "
+                                           f"{margin:.3g})", sep)
     return Certificate(True, box, "", sep)
 
 

@@ -59,6 +59,7 @@ class MilpSpec:
     fixed_pre: list | None = None  # ``paper``: the pre-bounds over X x U, [(L_i, H_i)] per hidden layer
     horizon: int = 1
     u_weights: np.ndarray | None = None      # not None: the filter objective (distance of u_0 to u_nom)
+    faces: tuple | None = None   # (H, g): every predicted box inside {x : H x <= g} (a safe polytope, shrunk)
 
     @property
     def n_x(self) -> int:
@@ -357,6 +358,13 @@ def _obstacle_block(B: Builder, spec: MilpSpec, stage: int, x_lo, x_hi):
     return d1, d2
 
 
+# --- a safe polytope P = {H x <= g}: max over the box of H_i x = H_i+ x_hi + H_i- x_lo <= g_i ------------------
+def _faces_block(B: Builder, spec: MilpSpec, x_lo, x_hi):
+    H, g = spec.faces
+    cols = np.hstack([np.broadcast_to(x_hi, H.shape), np.broadcast_to(x_lo, H.shape)])
+    B.rows(cols, np.hstack([np.maximum(H, 0.0), np.minimum(H, 0.0)]), LE, g)
+
+
 # --- objective, eq. mip_objective: lambda >= |x_lo - x_ref|, |x_hi - x_ref| ------------------------------
 def _objective_block(B: Builder, stage: int, x_lo, x_hi):
     def g(s):
@@ -399,6 +407,8 @@ def assemble(spec: MilpSpec, step: StepData, check=None) -> MilpData:
         W, bias, lo, hi, const = _network(B, spec, i, np.r_[lo_x, a0u], np.r_[hi_x, b0u], const=i == 0)
         x_lo, x_hi = _output_block(B, spec, i, W, bias, lo, hi, const)
         faces.append(_obstacle_block(B, spec, i, x_lo, x_hi))
+        if spec.faces is not None:
+            _faces_block(B, spec, x_lo, x_hi)
         if spec.u_weights is None:
             lams.append(_objective_block(B, i, x_lo, x_hi))
         us.append(u)

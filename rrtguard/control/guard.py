@@ -29,6 +29,7 @@ from ..model import ReluMLP
 from .backends import DEFAULT_TIME_LIMIT, backend_names
 from .certificate import certify_plan
 from .ladder import GuardOptions, Ladder, build_ladder
+from .polytope import PolytopeSet
 from .problem import GuardProblem
 from .result import GuardResult, GuardStatus
 from .tier import Clock, Query
@@ -53,6 +54,9 @@ class SafetyGuard:
     ValueError naming what differs); every predicted box must then lie in C (the boxes of X minus C join the
     obstacles, so the certificate checks it too), and C's witnesses are the ladder's last rung.  At horizon 1 the
     guard is then feasible from every state of C for every measurement within C's eps_y (README, "Safe for good").
+    Or a ``PolytopeSet`` P (``polytope``): every predicted box must lie in P (its faces are rows of every MILP and
+    a check of the certificate), and P's linear witness at the measured centre is the last rung; the same
+    guarantee from every state of P.
 
     The ladder's options (``GuardOptions``; give ``options=`` or any of its fields by keyword): ``encoding``
     (``fast`` default, ``tight``, ``paper``), ``backend`` (a registered name, ``backends.backend_names()``:
@@ -82,9 +86,18 @@ class SafetyGuard:
         problem = GuardProblem.build(model, state_box, control_box, eps_x, eps_u, obstacles, weights=weights,
                                      u_weights=u_weights, margin=margin, cert_margin=cert_margin)
         self.invariant = invariant
-        if invariant is not None:  # every certified box must lie in C: X minus C as extra obstacles (``invariant``)
+        if isinstance(invariant, PolytopeSet):   # every certified box in P: P's faces join the problem
+            invariant.check_matches("SafetyGuard: invariant", model, state_box, control_box, problem.eps_x,
+                                    problem.eps_u)
+            if not problem.solver_margin < invariant.separation:
+                raise ValueError(f"SafetyGuard: invariant: the polytope was proven with separation "
+                                 f"{invariant.separation:g}, not more than this guard's solver margin "
+                                 f"{problem.solver_margin:g}")
+            problem = problem.with_faces(invariant.H, invariant.h)
+        elif invariant is not None:  # every certified box must lie in C: X minus C as extra obstacles (``invariant``)
             if not hasattr(invariant, "complement_boxes"):
-                raise ValueError(f"SafetyGuard: invariant must be an InvariantSet, got {type(invariant).__name__}")
+                raise ValueError(f"SafetyGuard: invariant must be an InvariantSet or a PolytopeSet, got "
+                                 f"{type(invariant).__name__}")
             invariant.check_matches("SafetyGuard: invariant", model, state_box, control_box, problem.eps_x,
                                     problem.eps_u, obstacles=list(problem.obstacles))
             if not problem.solver_margin < invariant.separation:

@@ -18,7 +18,9 @@ word on.  The rungs, cheapest first:
    and no reference controls to centre a region on; with an invariant set at N > 1 the horizon-1 rungs also
    follow the N-step MILP (from every state of C they are feasible);
 5. the shifted tail where ``tail="last"`` (the default: a fallback when the exact rungs find nothing), then the
-   invariant set's witness (``tiers.fallback``).  With a k-step set C (``InvariantSet.steps`` > 1) C is a
+   invariant set's witness, or a safe polytope's linear witness (``tiers.fallback``; with a polytope P its faces
+   are rows of every MILP and a check of the certificate, so a rung that ignores them proposes, the certificate
+   refuses, and the next rung goes on).  With a k-step set C (``InvariantSet.steps`` > 1) C is a
    terminal constraint: only a plan's last box must lie in C (the tiers' last stage, the certificate), a
    witness is a sequence of up to k controls, and the shifted tail -- the committed rest of a plan or witness,
    at any horizon, whatever ``tail`` says -- is what carries the state back into C (README, "Safe for good").
@@ -45,10 +47,11 @@ from .backends import DEFAULT_TIME_LIMIT, SolverOptions, backend_class, make_bac
 from .certificate import certify_plan
 from .formulation import ENCODINGS
 from .milp_step import StepMilp
+from .polytope import PolytopeSet
 from .problem import GuardProblem
 from .result import GuardResult, GuardStatus, describe_exception
 from .tier import Candidate, Clock, DeadlineReached, Failure, Query, Tier
-from .tiers.fallback import ShiftedTailTier, WitnessTier
+from .tiers.fallback import PolytopeWitnessTier, ShiftedTailTier, WitnessTier
 from .tiers.milp import FullMilpTier
 from .tiers.phase_lp import PhaseLpTier
 from .tiers.region import WIDE, FixedMilpTier, RegionMilpTier, RegionSpec
@@ -178,7 +181,9 @@ def build_ladder(problem: GuardProblem, options: GuardOptions, horizon: int, inv
     tiers += _exact_rungs(problem, o, step, horizon, fixed, invariant, one_step)
     if (o.tail == "last" and horizon > 1) or (k_step and o.tail != "early"):
         tiers.append(ShiftedTailTier(horizon))   # k-step C: the committed rest of a witness, at any horizon
-    if invariant is not None:
+    if isinstance(invariant, PolytopeSet):
+        tiers.append(PolytopeWitnessTier(invariant))
+    elif invariant is not None:
         tiers.append(WitnessTier(invariant))
     return tiers
 

@@ -43,7 +43,9 @@ class StepMilp:
         U = problem.control_box
         self.spec = MilpSpec(problem.model, U.lower, U.upper, problem.eps_x, problem.eps_u, problem.weights, encoding,
                              compact=compact, fixed_pre=problem.global_pre[:-1] if encoding == "paper" else None,
-                             horizon=self.horizon)
+                             horizon=self.horizon,
+                             faces=None if problem.faces is None else (problem.faces[0],
+                                                                       problem.faces[1] - problem.solver_margin))
         self.filter_spec = dataclasses.replace(self.spec, u_weights=problem.u_weights)
         self.layouts = LayoutCache(MAX_LAYOUTS)
 

@@ -87,6 +87,9 @@ class GuardProblem:
     tg_hi: np.ndarray | None = None
     term_index: ObstacleIndex | None = None
     term_grown_index: ObstacleIndex | None = None
+    # a safe polytope every certified box must lie in, (H, h): {x : H x <= h} (a ``PolytopeSet``'s P); the tiers'
+    # MILP keeps each box's faces the solver margin inside, the certificate demands its own margin
+    faces: tuple | None = None
 
     @property
     def n_x(self) -> int:
@@ -99,7 +102,7 @@ class GuardProblem:
     @classmethod
     def build(cls, model: ReluMLP, state_box: Box, control_box: Box, eps_x, eps_u, obstacles=(), *, weights=None,
               u_weights=None, margin: float | None = None, cert_margin: float | None = None,
-              terminal=(), where: str = "SafetyGuard") -> GuardProblem:
+              terminal=(), faces=None, where: str = "SafetyGuard") -> GuardProblem:
         """Validate the inputs (a ValueError starting with ``where`` names the argument) and derive the rest."""
         ex, eu = check_model_inputs(model, state_box, control_box, eps_x, eps_u, where)
         check_eps_x(ex, state_box, f"{where}: eps_x")
@@ -122,32 +125,46 @@ class GuardProblem:
         og_lo, og_hi = obs_lo - m_s, obs_hi + m_s
         terminal = tuple(terminal)
         t_lo, t_hi = stack_obstacles(terminal, n_x)
+        if faces is not None:
+            H, h = (np.asarray(a, dtype=np.float64) for a in faces)
+            if H.ndim != 2 or H.shape[1] != n_x or h.shape != (H.shape[0],) or not (np.isfinite(H).all()
+                                                                                   and np.isfinite(h).all()):
+                raise ValueError(f"{where}: faces must be (H, h) with H of shape (m, {n_x}) and h of (m,), finite")
+            faces = (H, h)
         return cls(model=model, state_box=state_box, control_box=control_box, eps_x=ex, eps_u=eu,
                    obstacles=obstacles, weights=w, u_weights=uw, solver_margin=m_s, cert_margin=m_c, obs_lo=obs_lo,
                    obs_hi=obs_hi, og_lo=og_lo, og_hi=og_hi, xs_lo=xs_lo, xs_hi=xs_hi,
                    index=ObstacleIndex(obs_lo, obs_hi), grown_index=ObstacleIndex(og_lo, og_hi), global_pre=glob.pre,
                    terminal=terminal, term_lo=t_lo, term_hi=t_hi, tg_lo=t_lo - m_s, tg_hi=t_hi + m_s,
-                   term_index=ObstacleIndex(t_lo, t_hi), term_grown_index=ObstacleIndex(t_lo - m_s, t_hi + m_s))
+                   term_index=ObstacleIndex(t_lo, t_hi), term_grown_index=ObstacleIndex(t_lo - m_s, t_hi + m_s),
+                   faces=faces)
 
     def with_obstacles(self, extra, where: str = "SafetyGuard") -> GuardProblem:
         """The same problem (same margins) with more obstacles (an invariant set's complement)."""
         return GuardProblem.build(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u,
                                   self.obstacles + tuple(extra), weights=self.weights, u_weights=self.u_weights,
                                   margin=self.solver_margin, cert_margin=self.cert_margin, terminal=self.terminal,
-                                  where=where)
+                                  faces=self.faces, where=where)
 
     def with_terminal(self, boxes, where: str = "SafetyGuard") -> GuardProblem:
         """The same problem with boxes only a plan's last box must miss (X minus a k-step set C)."""
         return GuardProblem.build(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u,
                                   self.obstacles, weights=self.weights, u_weights=self.u_weights,
                                   margin=self.solver_margin, cert_margin=self.cert_margin,
-                                  terminal=self.terminal + tuple(boxes), where=where)
+                                  terminal=self.terminal + tuple(boxes), faces=self.faces, where=where)
+
+    def with_faces(self, H, h, where: str = "SafetyGuard") -> GuardProblem:
+        """The same problem with a safe polytope {x : H x <= h} every certified box must lie in."""
+        return GuardProblem.build(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u,
+                                  self.obstacles, weights=self.weights, u_weights=self.u_weights,
+                                  margin=self.solver_margin, cert_margin=self.cert_margin, terminal=self.terminal,
+                                  faces=(H, h), where=where)
 
     def with_u_weights(self, u_weights, where: str = "SafetyGuard") -> GuardProblem:
         return GuardProblem.build(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u,
                                   self.obstacles, weights=self.weights, u_weights=u_weights,
                                   margin=self.solver_margin, cert_margin=self.cert_margin, terminal=self.terminal,
-                                  where=where)
+                                  faces=self.faces, where=where)
 
     def control_input(self, u) -> tuple[np.ndarray, np.ndarray]:
         """[max(U_lo, u - eps_u), min(U_hi, u + eps_u)] (eq. mip_input_u) for controls u (..., n_u), in plain

@@ -9,6 +9,7 @@
   the cell holding its centre first, each certified from the input set.  The witness of the cell that holds the
   true state was certified from every measured box that state allows (the cell grown by 2 eps_y, cut by X), so
   one of them passes whenever the state is in C and the bounds hold (README, "Safe for good").
+* ``PolytopeWitnessTier``: a safe polytope's linear witness at the measured centre (``polytope``).
 """
 from __future__ import annotations
 
@@ -17,10 +18,11 @@ import numpy as np
 from ..problem import GuardProblem
 from ..tier import Candidate, Query, Tier
 
-__all__ = ["ShiftedTailTier", "WitnessTier", "TAIL", "WITNESS"]
+__all__ = ["ShiftedTailTier", "WitnessTier", "PolytopeWitnessTier", "TAIL", "WITNESS", "POLYTOPE_WITNESS"]
 
 TAIL = "shifted tail"
 WITNESS = "invariant witness"
+POLYTOPE_WITNESS = "polytope witness"
 
 
 class ShiftedTailTier(Tier):
@@ -67,3 +69,19 @@ class WitnessTier(Tier):
     def try_step(self, problem: GuardProblem, q: Query):
         for w in self._witnesses(q.meas.lower, q.meas.upper):
             yield Candidate(controls=np.atleast_2d(w), scored=True, message="an invariant set's witness control")
+
+
+class PolytopeWitnessTier(Tier):
+    """A safe polytope's witness (``PolytopeSet``): u(y) = u0 + K (y - x0) at the measured centre, certified from
+    the input set.  It was proven for every measured box of every state of P (``polytope``), so it passes whenever
+    the state is in P and the bounds hold; a centre outside P's domain yields nothing (the state left P)."""
+
+    name, cheap, horizon = POLYTOPE_WITNESS, True, 1
+
+    def __init__(self, polytope):
+        self.P = polytope
+
+    def try_step(self, problem: GuardProblem, q: Query):
+        if self.P.in_domain(q.meas.y):
+            yield Candidate(controls=np.atleast_2d(self.P.witness(q.meas.y)), scored=True,
+                            message="the safe polytope's witness control")
