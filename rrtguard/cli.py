@@ -461,6 +461,8 @@ def cmd_invariant(args) -> int:
     except ValueError as exc:
         raise InputError(str(exc)) from None
     eps_y = _eps_y_option(args, sc)
+    if args.around_equilibrium:
+        return _invariant_polytope(args, sc, platform, eps_y, out)
     cells, controls, levels = dflt.choose(platform.model, sc.state_box, sc.control_box, platform.eps_x,
                                           platform.eps_u, platform.guard_obstacles,
                                           _int_list(args.cells, n_x, "--cells"),
@@ -508,6 +510,10 @@ def cmd_invariant(args) -> int:
     except ValueError as exc:
         raise InputError(str(exc)) from None
     _say_retry(C, cells, sc)
+    if args.cells is None and dflt.wants_polytope(C, sc.start):   # the defaults' third try (invariant_defaults)
+        P = _third_try(C, sc, platform, eps_y, args)
+        if P is not None:
+            return _write_polytope(P, sc, out)
     C.options = opts
     _make_out(out.parent)
     C.save(out)
@@ -518,6 +524,52 @@ def cmd_invariant(args) -> int:
                    obstacles=platform.guard_obstacles, start=sc.start)
     print(f"rrtguard: invariant: {_describe(C)}; wrote {out}, {png}")
     _warn_invariant(C, platform, args)
+    return EXIT_OK
+
+
+def _polytope(sc, platform, eps_y, args):
+    """(P, "") or (None, why): ``invariant_defaults.polytope_instead`` with the CLI's progress lines."""
+    from .control import invariant_defaults as dflt
+
+    say = None if args.quiet else (lambda line: print(f"rrtguard: invariant: polytope: {line}", flush=True))
+    return dflt.polytope_instead(platform.model, sc.state_box, sc.control_box, platform.eps_x, eps_y, platform.eps_u,
+                                 platform.guard_obstacles, sc.start, progress=say)
+
+
+def _invariant_polytope(args, sc, platform, eps_y, out) -> int:
+    """--around-equilibrium: a polytope P around the net's equilibrium nearest the map's start, proven by one MILP a
+    face (``control.polytope_design``); exit 1 when no design is proven, P meets an obstacle or misses the start."""
+    P, why = _polytope(sc, platform, eps_y, args)
+    if P is None:
+        print(f"rrtguard: invariant: {why}; nothing written", file=sys.stderr)
+        return EXIT_FAILED
+    return _write_polytope(P, sc, out)
+
+
+def _third_try(C, sc, platform, eps_y, args):
+    """The defaults' third try (the cells' set is empty or misses the start): a proven polytope, or None (said)."""
+    what = "is empty" if C.n_cells == 0 else "misses the start"
+    P, why = _polytope(sc, platform, eps_y, args)
+    if P is None:
+        print(f"rrtguard: invariant: the cells' set {what}; a polytope around an equilibrium was tried: {why}")
+        return None
+    print(f"rrtguard: invariant: the cells' set {what}; a polytope around the equilibrium "
+          f"{(np.round(P.x0, 4) + 0.0).tolist()} was proven and holds the start: written instead")
+    return P
+
+
+def _write_polytope(P, sc, out) -> int:
+    from .plotting import plot_polytope
+
+    _make_out(out.parent)
+    P.save(out)
+    png = plot_polytope(P, out.with_suffix(".png"), labels=(sc.model or {}).get("state_names"))
+    print(f"rrtguard: invariant: {P.summary()}, {P.seconds:.1f} s; wrote {out}, {png} (use it as [guard] invariant, "
+          f"or rrtguard.PolytopeSet.load and rrtguard.PolytopePolicy)")
+    if P.volume_fraction < 0.5:
+        print(f"rrtguard: warning: P is only {P.volume_fraction:.2f} of X (< 0.5): its width is what the worst-case "
+              f"noise spreads the loop to ({P.info.get('spread_ratio', float('nan')):.2f} of X's room); a smaller "
+              f"eps_y, eps_x or eps_u gives a larger P", file=sys.stderr)
     return EXIT_OK
 
 
@@ -855,6 +907,12 @@ def _add_invariant(sub) -> None:
     iv.add_argument("--time-limit", type=float, default=600.0, metavar="S", help="seconds of witness search "
                     "(default 600); past them a cell that needs a new witness leaves C, so the set stays sound but "
                     "may be smaller (the summary says how many cells were cut)")
+    iv.add_argument("--around-equilibrium", action="store_true", help="instead of cells: a polytope P around the "
+                    "net's equilibrium nearest the map's start, kept by a linear feedback on the measured centre and "
+                    "proven by one MILP per face on the certificate's own interval image (for unstable systems whose "
+                    "cells erode, such as the cart-pole; P must miss the obstacles and hold the start).  The "
+                    "defaults try it by themselves when the cells' set is empty or misses the start.  Writes FILE.npz "
+                    "and a plot, for [guard] invariant like a cell set; exit 1 when no design is proven")
     iv.set_defaults(func=cmd_invariant)
 
 

@@ -337,6 +337,43 @@ def animate_track(platform, plan, trace, path_gif, max_frames: int = 200, fps: i
     return path
 
 
+def plot_polytope(P, path_png, labels=None, trajectory=None, grid: int = 240) -> Path:
+    """Slices of a polytope set P (``control.polytope``) through its equilibrium: one panel per consecutive pair of
+    state dims (0-1, 2-3, ...; the other dims at x0), P shaded, X's box the axes.  ``trajectory``: true states
+    (T, n_x), or a list of runs, projected on every panel."""
+    plt = _plt()
+    n = P.state_box.dim
+    pairs = [(i, i + 1) for i in range(0, n - 1, 2)] or [(0, 0)]
+    fig, axes = plt.subplots(1, len(pairs), figsize=(5.0 * len(pairs), 4.2), squeeze=False)
+    names = list(labels) if labels else [f"x{i}" for i in range(n)]
+    X = P.state_box
+    fig.suptitle(f"P: {P.n_faces} faces, {100 * P.volume_fraction:.1f}% of X, proven slack {P.slack:.2g}; each "
+                 f"panel a slice through the equilibrium", fontsize=10)
+    for ax, (a, b) in zip(axes[0], pairs, strict=True):
+        ga, gb = np.linspace(X.lower[a], X.upper[a], grid), np.linspace(X.lower[b], X.upper[b], grid)
+        pts = np.tile(P.x0, (grid * grid, 1))
+        A_, B_ = np.meshgrid(ga, gb, indexing="ij")
+        pts[:, a], pts[:, b] = A_.ravel(), B_.ravel()
+        inside = P.contains(pts).reshape(grid, grid)
+        ax.pcolormesh(ga, gb, inside.T.astype(float), cmap="Greens", vmin=0, vmax=1.6, shading="nearest")
+        if trajectory is not None:
+            runs = [trajectory] if isinstance(trajectory, np.ndarray) else list(trajectory)
+            for i, t in enumerate(runs):
+                t = np.asarray(t, dtype=np.float64)
+                ax.plot(t[:, a], t[:, b], ".-", color="#1d3557", markersize=2, linewidth=0.6,
+                        label="true state (projected)" if i == 0 else None)
+            ax.legend(loc="upper right", fontsize=7)
+        ax.set_xlabel(names[a])
+        ax.set_ylabel(names[b])
+        ax.set_xlim(X.lower[a], X.upper[a])
+        ax.set_ylim(X.lower[b], X.upper[b])
+    fig.tight_layout()
+    path_png = Path(path_png)
+    fig.savefig(path_png, dpi=110)
+    plt.close(fig)
+    return path_png
+
+
 def plot_invariant(C, path_png, plane=(0, 1), labels=None, obstacles=(), trajectory=None, start=None) -> Path:
     """The cells of an invariant set C in the plane ``plane``: one panel in 2-D; in more dimensions up to four
     slices along the first other state dim (any further dims at their middle cell of the finest grid).

@@ -129,7 +129,7 @@ def _guarded_control(platform: Platform, guard, meas, x_ref, res: TrackResult, c
     platform's model, boxes, eps and obstacles, not the guard's): the independent re-check starts from the same
     input set as the guard."""
     from .control.certificate import certify_plan
-    from .control.tiers.fallback import TAIL, WITNESS
+    from .control.tiers.fallback import POLYTOPE_WITNESS, TAIL, WITNESS
 
     sc = platform.scenario
     t0 = time.perf_counter()
@@ -149,7 +149,7 @@ def _guarded_control(platform: Platform, guard, meas, x_ref, res: TrackResult, c
         return sol, (RunStatus.STUCK, f"{sol.status}: {sol.message}")
     res.fallback_steps += int(tier == TAIL)
     res.short_steps += int(tier.startswith("horizon-1"))
-    res.witness_steps += int(tier == WITNESS)
+    res.witness_steps += int(tier in (WITNESS, POLYTOPE_WITNESS))
     # belt and braces: an independent re-check of exactly the control we are about to apply
     inputs = MeasuredSet(meas.y, meas.eps_y, sc.state_box, prior, where="tracking")
     cert = certify_plan(check, inputs, [np.asarray(sol.u, float)])[0]

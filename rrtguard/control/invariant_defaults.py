@@ -7,7 +7,10 @@ cells of a speed that changes 0.1 m/s a step across 2.4 m/s.  The total follows 
 (``BUDGET``), at least ``MIN_CELLS`` per dimension; then ``LEVELS`` refinements split the cells at C's boundary.
 Witnesses return within ``STEPS`` = 10 steps from a family over a control grid fine enough that neighbouring grid
 controls move the next state by about a cell (3 or 5 per control dimension; 7 for a single control).  Measured on
-systems nobody tuned for (README, "Safe for good"); every default can be overridden.
+systems nobody tuned for (README, "Safe for good"); every default can be overridden.  When the cells give nothing
+useful the defaults try twice more: twice the cells where the obstacles are (``compute(retry=True)``), then, if the
+set is still empty or misses the start, a proven polytope around an equilibrium (``polytope_instead``: the cells of
+an unstable equilibrium such as the cart-pole's erode whatever their size).
 """
 from __future__ import annotations
 
@@ -18,8 +21,8 @@ import numpy as np
 from ..boxes import Box
 from ..model import ReluMLP
 
-__all__ = ["default_cells", "default_controls", "default_levels", "obstacle_dims", "BUDGET", "LEVELS", "STEPS",
-           "MIN_CELLS"]
+__all__ = ["default_cells", "default_controls", "default_levels", "obstacle_dims", "polytope_instead", "BUDGET",
+           "LEVELS", "STEPS", "MIN_CELLS"]
 
 #: base cells in all, per number of state dimensions
 BUDGET = {1: 128, 2: 1024, 3: 4096, 4: 20_000, 5: 16_384, 6: 15_625}
@@ -144,3 +147,28 @@ def compute(model, state_box, control_box, eps_x, eps_u, eps_y, obstacles, *, ce
         C.second_try = tried
     C.seconds = time.perf_counter() - t0
     return C
+
+
+def wants_polytope(C, start=None) -> bool:
+    """The defaults' third try is made when the cells' set is empty or misses the map's start."""
+    return C.n_cells == 0 or (start is not None and not bool(C.contains(start)))
+
+
+def polytope_instead(model, state_box: Box, control_box: Box, eps_x, eps_y, eps_u, obstacles, start=None,
+                     progress=None):
+    """The defaults' third try (``wants_polytope``): a proven polytope around the net's equilibrium nearest the start
+    (``polytope_design.design``) that misses every obstacle and holds the start, as (P, ""), or (None, why)."""
+    from .polytope_design import design
+    from .polytope_verify import obstacle_hits
+
+    try:
+        P = design(model, state_box, control_box, eps_x, eps_y, eps_u,
+                   x_guess=state_box.center if start is None else start, progress=progress)
+    except ValueError as exc:
+        return None, str(exc)
+    hits = obstacle_hits(P, obstacles)
+    if hits:
+        return None, f"the polytope around {np.round(P.x0, 4).tolist()} meets obstacle {hits[0]}"
+    if start is not None and not P.contains(start):
+        return None, f"the polytope around {np.round(P.x0, 4).tolist()} does not hold the start"
+    return P, ""

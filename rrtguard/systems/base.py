@@ -203,17 +203,29 @@ class Platform:
 
     @property
     def invariant(self):
-        """The map's [guard] invariant set (``InvariantSet``), loaded and checked against this platform's model,
-        boxes, eps and obstacles on first use; None without one.  ValueError naming the file otherwise."""
+        """The map's [guard] invariant set (``InvariantSet``, or a ``PolytopeSet``), loaded and checked against this
+        platform's model, boxes, eps and obstacles on first use; None without one.  ValueError naming the file
+        otherwise."""
         path = self.scenario.guard.get("invariant")
         if path is None or self._invariant is not None:
             return self._invariant
         from ..control.invariant import InvariantSet
+        from ..control.polytope import PolytopeSet
+        from ..control.polytope_file import is_polytope_file
+        from ..control.polytope_verify import obstacle_hits
 
-        C = InvariantSet.load(path)
         sc = self.scenario
-        C.check_matches(f"{path}", self.model, sc.state_box, sc.control_box, self.eps_x, self.eps_u,
-                        eps_y=sc.eps_y if sc.eps_y is not None else C.eps_y, obstacles=self.guard_obstacles)
+        if is_polytope_file(path):   # a safe polytope (``rrtguard invariant --around-equilibrium``): re-proven
+            C = PolytopeSet.load(path, self.model)
+            C.check_matches(f"{path}", self.model, sc.state_box, sc.control_box, self.eps_x, self.eps_u,
+                            eps_y=sc.eps_y)
+            hits = obstacle_hits(C, self.guard_obstacles)
+            if hits:
+                raise ValueError(f"{path}: the polytope meets obstacle {hits[0]} of this map")
+        else:
+            C = InvariantSet.load(path)
+            C.check_matches(f"{path}", self.model, sc.state_box, sc.control_box, self.eps_x, self.eps_u,
+                            eps_y=sc.eps_y if sc.eps_y is not None else C.eps_y, obstacles=self.guard_obstacles)
         self._invariant = C
         return C
 
