@@ -462,6 +462,11 @@ def cmd_invariant(args) -> int:
         raise InputError(str(exc)) from None
     eps_y = _eps_y_option(args, sc)
     if args.around_equilibrium:
+        given = [f for f, v in (("--cells", args.cells), ("--levels", args.levels), ("--steps", args.steps),
+                                ("--controls", args.controls), ("--hull", None if args.hull == "measured" else 1))
+                 if v is not None]
+        if given:
+            raise InputError(f"--around-equilibrium builds a polytope, not cells: {', '.join(given)} do not apply")
         return _invariant_polytope(args, sc, platform, eps_y, out)
     cells, controls, levels = dflt.choose(platform.model, sc.state_box, sc.control_box, platform.eps_x,
                                           platform.eps_u, platform.guard_obstacles,
@@ -873,7 +878,10 @@ def _add_invariant(sub) -> None:
                         "good').  Writes FILE (.npz) and a plot FILE.png; an existing FILE computed for the same "
                         "model, boxes, eps, obstacles and options is re-checked and reused.  Use it with the map key "
                         "[guard] invariant = \"FILE\" (relative to the map).  Warns when C is under half of X minus "
-                        "the obstacles or misses the map's start.  Exit 2 on bad input or a budget exceeded.")
+                        "the obstacles or misses the map's start.  At the default cells, a set that is empty or "
+                        "misses the start is followed by a proven polytope around the net's equilibrium nearest the "
+                        "start, written instead when it holds the start (--around-equilibrium).  Exit 2 on bad input "
+                        "or a budget exceeded.")
     iv.add_argument("map", help="TOML map file")
     iv.add_argument("--out", required=True, metavar="FILE.npz", help="where to write the set (.npz)")
     iv.add_argument("--model", metavar="FILE", help="network file replacing the system's default one (as for "

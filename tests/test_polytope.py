@@ -224,14 +224,22 @@ def test_the_cartpole_has_a_proven_polytope_that_random_forces_never_leave(cartp
             prior = r.box if i >= 3 else None
 
 
-def test_the_cli_writes_a_proven_polytope(tmp_path):
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "rrtguard.cli", "--quiet", "invariant", *map(str, args)],
+                          capture_output=True, text=True, timeout=600)
+
+
+def test_the_cli_defaults_write_a_proven_polytope_where_the_cells_erode(tmp_path):
     out = tmp_path / "P.npz"
-    r = subprocess.run([sys.executable, "-m", "rrtguard.cli", "--quiet", "invariant", str(ROOT / "maps" /
-                        "cartpole.toml"), "--around-equilibrium", "--out", str(out)], capture_output=True, text=True,
-                       timeout=600)
+    r = _cli(ROOT / "maps" / "cartpole.toml", "--out", out)   # no flag: cells (empty), then the third try
     assert r.returncode == 0, r.stderr
+    assert "the cells' set is empty; a polytope around the equilibrium" in r.stdout and "written instead" in r.stdout
     assert "faces" in r.stdout and "proven slack" in r.stdout and out.with_suffix(".png").exists()
     assert "HiGHS" not in r.stdout and "tmpSolver" not in r.stdout
+    assert "warning: P is only" in r.stderr            # 0.05 of X: said, with what would make it larger
+    bad = _cli(ROOT / "maps" / "cartpole.toml", "--around-equilibrium", "--steps", "3", "--out", tmp_path / "Q.npz")
+    assert bad.returncode == 2 and "--steps do not apply" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "Q.npz").exists() and "Traceback" not in bad.stderr
     from rrtguard.systems import load_scenario, make_platform
 
     p = make_platform(load_scenario(ROOT / "maps" / "cartpole.toml"))
@@ -257,10 +265,22 @@ def test_the_proof_is_exact_on_random_deeper_nets(seed):
     proof = verify(net, P)
     g = P.domain()
     pts = Xr.sample(rng, 40000)
-    pts = pts[np.all(pts @ H.T <= g, axis=1)]
+    # D's boundary too (a face's maximum often sits on it): its vertices (feasible crossings of two rows) and 2,000
+    # points along each edge between them
+    cross = np.array([np.linalg.solve(H[[i, j]], g[[i, j]]) for i in range(len(H)) for j in range(i)
+                      if abs(np.linalg.det(H[[i, j]])) > 1e-9])
+    cross = cross[np.all(cross @ H.T <= g + 1e-9, axis=1)]
+    edges = []
+    for i in range(len(H)):
+        on = cross[np.abs(cross @ H[i] - g[i]) < 1e-9]
+        if len(on) >= 2:
+            t = np.linspace(0, 1, 2000)[:, None]
+            edges.append(on[0] + t * (on[-1] - on[0]))
+    pts = np.vstack([pts, cross, *edges])
+    pts = pts[np.all(pts @ H.T <= g + 1e-12, axis=1)]
     Hp, Hn = np.maximum(H, 0), np.minimum(H, 0)
     vals = np.array([Hp @ hi + Hn @ lo for lo, hi in (_certified_box(net, y, P.witness(y), ey, eu, ex) for y in pts)])
     bound = P.h - proof.slacks
-    assert np.all(vals.max(axis=0) <= bound + 1e-9)
+    assert np.all(vals.max(axis=0) <= bound + 1e-9 * (1 + np.abs(bound)))
     spread = vals.max(axis=0) - vals.min(axis=0)
     assert np.all(bound - vals.max(axis=0) <= 0.02 * spread + 1e-9)

@@ -14,7 +14,9 @@
 3. D, the estimates' maximal robust positively invariant set of that loop (Kolmanovsky & Gilbert): every
    |A_cl^j d| + s_j + eps_y within X, every |K A_cl^j d| + s_j^u + eps_u within U, j < J; rows implied by the others
    dropped (LPs).  P = D shrunk by eps_y (true states; then D is exactly P's measured centres).
-4. rho: sampled over D; then the MILP proof.  A face it cannot prove grows rho (x 2) and the set is designed again.
+4. rho: sampled over D; then the MILP proof.  A face it cannot prove grows rho where it points, by what it lacked,
+   and the set is designed again.  When no design inside X is proven, the same inside X shrunk about x0
+   (``SCALES``): the overshoot shrinks with the region.
 
 The design is a heuristic; only the proof is relied on (``polytope`` states the theorem).
 """
@@ -197,10 +199,16 @@ def _overshoot(model, pts, x0, u0, A, B, K, eps_x, eps_y, eps_u):
     return np.maximum(np.maximum(bhi - (c + r), (c - r) - blo).max(0), 0.0) + np.abs(f0 - x0)
 
 
+_NOISE = " from the noise alone"
+SCALES = (1.0, 0.6, 0.35, 0.2)   # the regions tried: X shrunk about x0 (the remainder shrinks with the region)
+
+
 def design(model, state_box: Box, control_box: Box, eps_x, eps_y, eps_u, x_guess=None, u_guess=None,
-           tries: int = 4, samples: int = 20000, seed: int = 0, progress=None) -> PolytopeSet:
-    """A proven polytope set around the equilibrium nearest ``x_guess`` (default X's centre); ValueError when none
-    of ``tries`` designs is proven (the message says why: no stabilising gain, spread wider than X, or a face)."""
+           tries: int = 4, samples: int = 20000, seed: int = 0, scales=SCALES, progress=None) -> PolytopeSet:
+    """A proven polytope set around the equilibrium nearest ``x_guess`` (default X's centre), inside X shrunk about
+    it by the first of ``scales`` that gives one (the certified box's overshoot of the linear one shrinks with the
+    region: the pendulum's gravity over all of X is too curved for one gain); ValueError when none of ``tries``
+    designs in any region is proven (the message says why: no stabilising gain, spread wider than X, or a face)."""
     t0 = time.perf_counter()
     say = progress or (lambda s: None)
     X, U = state_box, control_box
@@ -209,28 +217,48 @@ def design(model, state_box: Box, control_box: Box, eps_x, eps_y, eps_u, x_guess
     if not (X.contains(x0) and U.contains(u0)):
         raise ValueError("no equilibrium of the net inside X and U near the guess")
     f0, A, B = local_affine(model, x0, u0)
-    room_x, room_u = _room(X, x0) - eps_y, _room(U, u0) - eps_u
-    if (room_x <= 0).any() or (room_u <= 0).any():
-        raise ValueError(f"the equilibrium {x0.tolist()} is within eps_y of X's edge")
-    base = np.abs(A) @ eps_y + np.abs(B) @ eps_u + eps_x + eps_y + np.abs(f0 - x0)
+    if (_room(X, x0) <= eps_y).any() or (_room(U, u0) <= eps_u).any():
+        raise ValueError(f"the equilibrium {x0.tolist()} is within eps_y of X's edge (or u0 within eps_u of U's)")
+    lin = (x0, u0, f0, A, B)
+    eps = (eps_x, eps_y, eps_u)
     sep = 2.0 * solver_margin(model, X, U, eps_x, eps_u)
     digest = fingerprints(model, X, U, eps_x, eps_u, eps_y, [])["model"]
     rng = np.random.default_rng(seed)
+    why = ""
+    for scale in scales:
+        region = Box(x0 + scale * (X.lower - x0), x0 + scale * (X.upper - x0))
+        if scale != scales[0]:
+            say(f"within {scale:g} of X about the equilibrium")
+        P, why = _attempt(model, X, region, U, lin, eps, sep, digest, tries, samples, rng, say)
+        if why.endswith(_NOISE):
+            break
+        if P is not None:
+            test = X.sample(rng, 200_000)
+            return PolytopeSet(**{**P.__dict__, "volume_fraction": float(P.contains(test).mean()),
+                                  "seconds": time.perf_counter() - t0, "info": {**P.info, "scale": scale}})
+    raise ValueError(f"no proven polytope around {np.array2string(x0, precision=4)}: {why}")
+
+
+def _attempt(model, X, region, U, lin, eps, sep, digest, tries, samples, rng, say):
+    """Up to ``tries`` designs inside ``region`` (module docstring, steps 2-4): (the proven set, "") or (None, why)."""
+    x0, u0, f0, A, B = lin
+    eps_x, eps_y, eps_u = eps
+    room_x, room_u = _room(region, x0) - eps_y, _room(U, u0) - eps_u
+    base = np.abs(A) @ eps_y + np.abs(B) @ eps_u + eps_x + eps_y + np.abs(f0 - x0)
     rho, K, why = np.zeros_like(base), None, ""
     for attempt in range(tries):
         w = base + rho + 4.0 * sep   # every face needs slack above the separation
         K, ratio = best_gain(A, B, w, room_x, room_u, eps_u, K)
         say(f"try {attempt + 1}: gain {np.array2string(K.ravel(), precision=3)}, spread {ratio:.3f} of the room")
-        if not ratio < 1.0:
-            why = f"the worst-case spread under the best gain is {ratio:.3f} of X's room (needs < 1)"
-            break
-        H, g = _rows(A, B, K, w, X, U, x0, u0, eps_y, eps_u, 4.0 * sep)
+        if not ratio < 1.0:   # at rho = 0 a smaller region only has less room: the caller stops there
+            return None, f"the worst-case spread under the best gain is {ratio:.3f} of X's room (needs < 1)" + \
+                ("" if rho.any() else _NOISE)
+        H, g = _rows(A, B, K, w, region, U, x0, u0, eps_y, eps_u, 4.0 * sep)
         if H is None:
-            why = "the spread leaves no room"
-            break
+            return None, "the spread leaves no room"
         H, g = _reduce(H, g)
-        pts, hull = _sample(H, g, samples, rng, X)
-        if attempt == 0 or rho.max() == 0:
+        pts, hull = _sample(H, g, samples, rng, region)
+        if attempt == 0:
             new = _overshoot(model, pts, x0, u0, A, B, K, eps_x, eps_y, eps_u)
             if np.any(new > rho):   # design again with the measured overshoot before trying to prove
                 rho = np.maximum(rho, 1.1 * new)
@@ -241,18 +269,15 @@ def design(model, state_box: Box, control_box: Box, eps_x, eps_y, eps_u, x_guess
         proof = verify(model, P)
         say(f"  {P.n_faces} faces: {'proven' if proof.ok else proof.reason} ({proof.seconds:.1f} s)")
         if proof.ok:
-            test = X.sample(rng, 200_000)
             return PolytopeSet(**{**P.__dict__, "slack": proof.slack,
-                                  "volume_fraction": float(P.contains(test).mean()),
-                                  "seconds": time.perf_counter() - t0,
-                                  "info": {"hull": hull, "spread_ratio": ratio, "rho": rho.copy(), "tries": attempt + 1,
-                                           "binaries": proof.binaries}})
+                                  "info": {"hull": hull, "spread_ratio": ratio, "rho": rho.copy(),
+                                           "tries": attempt + 1, "binaries": proof.binaries}}), ""
         why = proof.reason
         # grow rho where the unproven faces point, by what they lacked (twice over)
         bad = proof.slacks <= sep
         lack = 2.0 * (2.0 * sep - proof.slacks[bad]).max(initial=0.0) if bad.any() else 0.0
         rho = rho + lack * np.abs(H[bad]).max(axis=0, initial=0.0) if bad.any() else 2.0 * rho + sep
-    raise ValueError(f"no proven polytope around {np.array2string(x0, precision=4)}: {why}")
+    return None, why
 
 
 design_polytope = design   # the package's top-level name (rrtguard.design_polytope)
