@@ -337,6 +337,17 @@ def animate_track(platform, plan, trace, path_gif, max_frames: int = 200, fps: i
     return path
 
 
+def _trajectories(ax, trajectory, a: int, b: int, label: str) -> None:
+    """True states (T, n_x), or a list of such runs, in the (a, b) plane of ``ax`` (nothing for None)."""
+    if trajectory is None:
+        return
+    runs = [trajectory] if isinstance(trajectory, np.ndarray) else list(trajectory)
+    for i, t in enumerate(runs):
+        t = np.asarray(t, dtype=np.float64)
+        ax.plot(t[:, a], t[:, b], ".-", color="#1d3557", markersize=2, linewidth=0.6, label=label if i == 0 else None)
+    ax.legend(loc="upper right", fontsize=7)
+
+
 def plot_polytope(P, path_png, labels=None, trajectory=None, grid: int = 240) -> Path:
     """Slices of a polytope set P (``control.polytope``) through its equilibrium: one panel per consecutive pair of
     state dims (0-1, 2-3, ...; the other dims at x0), P shaded, X's box the axes.  ``trajectory``: true states
@@ -356,13 +367,7 @@ def plot_polytope(P, path_png, labels=None, trajectory=None, grid: int = 240) ->
         pts[:, a], pts[:, b] = A_.ravel(), B_.ravel()
         inside = P.contains(pts).reshape(grid, grid)
         ax.pcolormesh(ga, gb, inside.T.astype(float), cmap="Greens", vmin=0, vmax=1.6, shading="nearest")
-        if trajectory is not None:
-            runs = [trajectory] if isinstance(trajectory, np.ndarray) else list(trajectory)
-            for i, t in enumerate(runs):
-                t = np.asarray(t, dtype=np.float64)
-                ax.plot(t[:, a], t[:, b], ".-", color="#1d3557", markersize=2, linewidth=0.6,
-                        label="true state (projected)" if i == 0 else None)
-            ax.legend(loc="upper right", fontsize=7)
+        _trajectories(ax, trajectory, a, b, "true state (projected)")
         ax.set_xlabel(names[a])
         ax.set_ylabel(names[b])
         ax.set_xlim(X.lower[a], X.upper[a])
@@ -407,13 +412,7 @@ def plot_invariant(C, path_png, plane=(0, 1), labels=None, obstacles=(), traject
         ax.pcolormesh(C.edges[a], C.edges[b], sl.T.astype(float), cmap="Greens", vmin=0, vmax=1.6, shading="flat")
         for o in obstacles:
             ax.add_patch(_rect(o.lower[[a, b]], o.upper[[a, b]], **{**OBSTACLE_STYLE, "alpha": 0.5}))
-        if trajectory is not None:
-            runs = [trajectory] if isinstance(trajectory, np.ndarray) else list(trajectory)
-            for i, t in enumerate(runs):
-                t = np.asarray(t, dtype=np.float64)
-                ax.plot(t[:, a], t[:, b], ".-", color="#1d3557", markersize=2, linewidth=0.6,
-                        label="true state" if i == 0 else None)
-            ax.legend(loc="upper right", fontsize=7)
+        _trajectories(ax, trajectory, a, b, "true state")
         if start is not None:
             st = np.asarray(start, dtype=np.float64)
             ax.plot(st[a], st[b], "o", color="#2a9d8f" if C.contains(st) else "#e63946", markersize=6,
