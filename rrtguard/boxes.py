@@ -10,7 +10,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["Box", "as_vector", "outward", "check_eps_x"]
+__all__ = ["Box", "as_vector", "outward", "check_eps_x", "polytope_slack"]
 
 
 def as_vector(value, name: str, n: int | None = None, *, nonneg: bool = False) -> np.ndarray:
@@ -55,6 +55,16 @@ def check_eps_x(eps_x: np.ndarray, state_box: Box, name: str = "eps_x") -> None:
 def outward(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Widen [lo, hi] by one unit in the last place on each side (cheap guard for one rounding)."""
     return np.nextafter(lo, -np.inf), np.nextafter(hi, np.inf)
+
+
+def polytope_slack(H, h, lo, hi) -> float:
+    """min_i h_i - max_{x in [lo, hi]} H_i x, rounded down (> 0: the box lies in {H x <= h}).  The maximum is
+    H+ hi + H- lo; Higham's bound gamma_n sum |terms| on each dot product, then one ulp for the subtraction."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    Hp, Hn = np.maximum(H, 0.0), np.minimum(H, 0.0)
+    n, u = H.shape[1], np.finfo(np.float64).eps / 2
+    err = n * u / (1 - n * u) * (Hp @ np.abs(hi) - Hn @ np.abs(lo)) * (1 + 4 * u)
+    return float(np.min(np.nextafter(h - (Hp @ hi + Hn @ lo) - err, -np.inf)))
 
 
 class Box:

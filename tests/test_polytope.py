@@ -13,8 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rrtguard import PolytopePolicy, PolytopeSet, SafetyGuard, design_polytope
-from rrtguard.boxes import Box
-from rrtguard.control.polytope import polytope_slack
+from rrtguard.boxes import Box, polytope_slack
 from rrtguard.control.polytope_verify import verify
 from rrtguard.model import ReluMLP
 

@@ -10,7 +10,7 @@
 every operation rounded outward, so the box contains the exact real-number image of the input box (plus
 W_x).  It passes when the box lies in X and every obstacle is separated from it by more than ``margin``
 along some axis (eq. mip_out_unsafe; closed boxes, so touching fails), and, with a safe polytope P
-(``GuardProblem.faces``), every face of P by more than ``margin`` (``polytope.polytope_slack``).
+(``GuardProblem.faces``), every face of P by more than ``margin`` (``boxes.polytope_slack``).
 
 Why the margins suffice.  The MILP is solved against X shrunk and obstacles grown by the solver margin
 m_s (guard), with HiGHS feasibility and integrality tolerances tau = 1e-9.  A returned solution can
@@ -40,10 +40,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..boxes import Box, as_vector
+from ..boxes import Box, as_vector, polytope_slack
 from ..measurement import MeasuredSet
 from ..symbolic import symbolic_boxes
-from .polytope import polytope_slack
 from .problem import GuardProblem
 
 __all__ = ["Certificate", "certify", "certify_plan", "certify_chain", "certify_box", "DEFAULT_MARGIN"]

@@ -27,21 +27,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..boxes import Box
+from ..boxes import Box, polytope_slack
 
-__all__ = ["PolytopeSet", "polytope_slack"]
-
-_U = np.finfo(np.float64).eps / 2
-
-
-def polytope_slack(H, h, lo, hi) -> float:
-    """min_i h_i - max_{x in [lo, hi]} H_i x, rounded down (> 0: the box lies in {H x <= h}).  The maximum is
-    H+ hi + H- lo; Higham's bound gamma_n sum |terms| on each dot product, then one ulp for the subtraction."""
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    Hp, Hn = np.maximum(H, 0.0), np.minimum(H, 0.0)
-    n = H.shape[1]
-    err = n * _U / (1 - n * _U) * (Hp @ np.abs(hi) - Hn @ np.abs(lo)) * (1 + 4 * _U)
-    return float(np.min(np.nextafter(h - (Hp @ hi + Hn @ lo) - err, -np.inf)))
+__all__ = ["PolytopeSet"]
 
 
 @dataclass(frozen=True)
