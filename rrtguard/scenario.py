@@ -158,6 +158,18 @@ def _vector(ctx: _Ctx, where: str, value, n: int) -> np.ndarray:
     return out
 
 
+def _positive_seconds(v) -> float | None:
+    """v as a float when it is a positive finite number (a TOML int or float, not a boolean), else None (a TOML
+    integer past the float range too: ``float`` would raise)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    try:
+        f = float(v)
+    except OverflowError:
+        return None
+    return f if 0 < f < math.inf else None
+
+
 def _setting(ctx: _Ctx, where: str, name: str, value):
     """One [planner] value, checked against ``PlannerSettings`` (its kinds live there, once)."""
     msg = check_value(name, value)
@@ -484,10 +496,10 @@ def _options(ctx: _Ctx, doc: dict) -> tuple[dict, dict]:
         v = t["deadline"]
         if v == "off":
             guard["deadline"] = None
-        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 < v < float("inf")):
+        elif _positive_seconds(v) is None:
             raise ctx.err("[guard] deadline", f"expected a positive number of seconds or \"off\", got {_fmt(v)}")
         else:
-            guard["deadline"] = float(v)
+            guard["deadline"] = _positive_seconds(v)
     return planner, guard
 
 
@@ -535,7 +547,7 @@ def _model_table(ctx: _Ctx, t: dict, n_x: int, n_u: int, trust_code: bool = Fals
             raise ctx.err("[model] dynamics", f"{dyn!r} is code the map would run; it is imported only from a map "
                           f"you trust: pass --trust-code (Python: trust_code=True)")
     dt = t.get("dt")   # the control period: one step of the model, in seconds (the guard's default deadline)
-    if dt is not None and (isinstance(dt, bool) or not isinstance(dt, (int, float)) or not 0 < dt < float("inf")):
+    if dt is not None and _positive_seconds(dt) is None:
         raise ctx.err("[model] dt", f"expected the control period in seconds (a positive number), got {_fmt(dt)}")
     names = {}
     for key, n in (("state_names", n_x), ("control_names", n_u)):   # optional labels for plots and summaries
@@ -544,4 +556,4 @@ def _model_table(ctx: _Ctx, t: dict, n_x: int, n_u: int, trust_code: bool = Fals
             raise ctx.err(f"[model] {key}", f"expected {n} strings, got {_fmt(v)}")
         names[key] = tuple(v) if v is not None else None
     return (plane[0], plane[1]), {"file": base / f, "dynamics": dyn, "trusted": dyn is not None,
-                                  "dt": None if dt is None else float(dt), **names}
+                                  "dt": None if dt is None else _positive_seconds(dt), **names}

@@ -93,6 +93,11 @@ def test_bad_plane(tmp_path, capsys, plane, needle):
     _bad(tmp_path, capsys, _map(tmp_path, f'file = "double_integrator.npz"\nplane = {plane}'), "[model] plane", needle)
 
 
+@pytest.mark.parametrize("dt", ["0", "-0.1", "true", '"fast"', "9" * 400])   # the last: past the float range
+def test_bad_dt(tmp_path, capsys, dt):
+    _bad(tmp_path, capsys, _map(tmp_path, f'file = "double_integrator.npz"\ndt = {dt}'), "[model] dt", "seconds")
+
+
 def test_dynamics_cannot_be_imported(tmp_path, capsys):
     _bad(tmp_path, capsys, _map(tmp_path, 'file = "double_integrator.npz"\ndynamics = "no_such_mod_xyz:step"'),
          "[model] dynamics", "no_such_mod_xyz", trust=True)

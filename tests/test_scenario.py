@@ -136,6 +136,9 @@ BAD = [
     (BASE + "[guard]\nhorizon = true\n", ["[guard]", "horizon", "integer in 1..50"]),
     (BASE + "[guard]\nhorizon = 51\n", ["[guard]", "horizon", "integer in 1..50", "51"]),
     (BASE + "[guard]\nsteps = 3\n", ["[guard]", "steps", "unknown key"]),
+    # a TOML integer past the float range (the fuzzer found float() raising OverflowError here)
+    (BASE + "[guard]\ndeadline = " + "9" * 400 + "\n", ["[guard]", "deadline", "positive number of seconds"]),
+    (BASE + "[guard]\ndeadline = 0\n", ["[guard]", "deadline", "positive number of seconds"]),
     ("system = \"robot\"\n[bounds\n", ["not valid TOML"]),
     (CAR.replace("eps_u = [0.01, 0.0087]", "eps_u = [0.01, 0.0087]\neps_x = [0.1, 0.1]"),
      ["[uncertainty]", "eps_x", "expected 3"]),
