@@ -166,6 +166,19 @@ def test_the_guard_keeps_every_box_in_P_and_is_no_worse_than_brute_force(P):
         assert ok and abs(r.u[0] - un[0]) <= min(ok) + 1e-6
 
 
+@pytest.mark.parametrize("backend", ["highs", "cvxpy", "bnb", "scip"])
+def test_every_backend_keeps_the_faces(P, backend):
+    """P's faces are rows of the MILP on every backend (vertex off: the MILP answers), every box inside P."""
+    if backend == "scip":
+        pytest.importorskip("pyscipopt")
+    g = SafetyGuard(NET, X, U, EX, EU, invariant=P, backend=backend, vertex=False)
+    rng = np.random.default_rng(3)
+    pts = X.sample(rng, 5000)
+    for x in pts[P.contains(pts)][:12]:
+        r = g.filter(x + _noise(rng, EY), EY, rng.uniform(-4, 4, 1))
+        assert r.ok and r.tier == "MILP" and P.box_slack(r.box.lower, r.box.upper) > 0
+
+
 def test_the_guard_refuses_a_polytope_for_other_inputs(P):
     with pytest.raises(ValueError, match="network"):
         SafetyGuard(unstable_net(kappa=-0.03), X, U, EX, EU, invariant=P)
