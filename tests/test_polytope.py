@@ -130,7 +130,9 @@ def test_files_are_re_proven_and_edits_refused(P, tmp_path):
              "nan.npz": ({"K": np.full_like(a["K"], np.nan)}, "field 'K'"),
              "shape.npz": ({"h": a["h"][:-1]}, "field 'h'"),
              "neg.npz": ({"eps_y": -a["eps_y"]}, "field 'eps_y'"),
-             "kind.npz": ({"kind": np.array("something else")}, "field 'kind'")}
+             "kind.npz": ({"kind": np.array("something else")}, "field 'kind'"),
+             "x0.npz": ({"x0": a["x0"][None]}, "field 'x0'"),
+             "digest.npz": ({"model_digest": np.array(3.0)}, "field 'model_digest'")}
     for name, (edit, msg) in cases.items():
         np.savez(tmp_path / name, **{**a, **edit})
         with pytest.raises(ValueError, match=msg) as e:

@@ -68,7 +68,6 @@ def is_polytope_file(path) -> bool:
 def load(path, model, cls):
     """The set (of class ``cls``, ``PolytopeSet``) in ``path``, proven again for ``model``; ValueError
     ``"{path}: ..."`` on any defect."""
-    from .invariant import fingerprints
     from .polytope_verify import verify
 
     path = Path(path)
@@ -77,41 +76,7 @@ def load(path, model, cls):
             a = {k: z[k] for k in z.files}
     except Exception as e:   # noqa: BLE001 -- OSError, ValueError, EOFError, BadZipFile, ...: one message
         raise ValueError(f"{path}: not a readable .npz polytope set ({e})") from None
-    if "kind" not in a or a["kind"].dtype.kind != "U" or str(a["kind"]) != KIND:
-        raise ValueError(f"{path}: field 'kind': not a polytope set file (expected {KIND!r})")
-    need = ("H", "h", "K", "model_digest") + _VECTORS + _SCALARS
-    for k in need:
-        if k not in a:
-            raise ValueError(f"{path}: field '{k}' is missing")
-    for k in ("H", "h", "K") + _VECTORS + _SCALARS:
-        ok = a[k].dtype.kind in "fi" and (k in _NAN_OK or np.isfinite(a[k]).all())   # records may be NaN
-        if not ok:
-            raise ValueError(f"{path}: field '{k}' must hold finite numbers")
-    H, h, K = (np.asarray(a[k], float) for k in ("H", "h", "K"))
-    n, m = a["x0"].size, a["u0"].size
-    shapes = {"H": (H.shape[0], n), "h": (H.shape[0],), "K": (m, n), "x_lo": (n,), "x_hi": (n,), "u_lo": (m,),
-              "u_hi": (m,), "eps_x": (n,), "eps_y": (n,), "eps_u": (m,)}
-    for k, s in shapes.items():
-        if a[k].shape != s:
-            raise ValueError(f"{path}: field '{k}' has shape {a[k].shape}, expected {s}")
-    for k in ("eps_x", "eps_y", "eps_u"):
-        if (a[k] < 0).any():
-            raise ValueError(f"{path}: field '{k}' must be >= 0")
-    if not float(a["separation"]) > 0:
-        raise ValueError(f"{path}: field 'separation' must be > 0")
-    if H.shape[0] == 0:
-        raise ValueError(f"{path}: field 'H' has no faces")
-    try:
-        X, U = Box(a["x_lo"], a["x_hi"]), Box(a["u_lo"], a["u_hi"])
-    except ValueError as e:
-        raise ValueError(f"{path}: fields 'x_lo' / 'x_hi' / 'u_lo' / 'u_hi': {e}") from None
-    digest = fingerprints(model, X, U, a["eps_x"], a["eps_u"], a["eps_y"], [])["model"]
-    if str(a["model_digest"]) != digest:
-        raise ValueError(f"{path}: field 'model_digest': the set was proven for another network")
-    P = cls(H=H, h=h, x0=np.asarray(a["x0"], float), u0=np.asarray(a["u0"], float), K=K, state_box=X,
-                    control_box=U, eps_x=np.asarray(a["eps_x"], float), eps_y=np.asarray(a["eps_y"], float),
-                    eps_u=np.asarray(a["eps_u"], float), model_digest=digest, separation=float(a["separation"]),
-                    slack=float(a["slack"]), volume_fraction=float(a["volume_fraction"]), seconds=float(a["seconds"]))
+    P = _build(path, a, model, cls)
     key = _content_digest(a)
     if key in _PROVEN:
         return _PROVEN[key]
@@ -121,3 +86,42 @@ def load(path, model, cls):
     P = cls(**{**P.__dict__, "slack": proof.slack})
     _PROVEN[key] = P
     return P
+
+
+def _build(path, a: dict, model, cls):
+    """The set the arrays describe, every field checked (one ValueError naming the file and the field)."""
+    from .invariant import fingerprints
+
+    if "kind" not in a or a["kind"].dtype.kind != "U" or str(a["kind"]) != KIND:
+        raise ValueError(f"{path}: field 'kind': not a polytope set file (expected {KIND!r})")
+    for k in ("H", "h", "K", "model_digest") + _VECTORS + _SCALARS:
+        if k not in a:
+            raise ValueError(f"{path}: field '{k}' is missing")
+    for k in ("H", "h", "K") + _VECTORS + _SCALARS:
+        if not (a[k].dtype.kind in "fi" and (k in _NAN_OK or np.isfinite(a[k]).all())):   # records may be NaN
+            raise ValueError(f"{path}: field '{k}' must hold finite numbers")
+    n, m = a["x0"].size, a["u0"].size
+    faces = a["H"].shape[0] if a["H"].ndim == 2 else -1
+    shapes = {"H": (faces, n), "h": (faces,), "K": (m, n), "x0": (n,), "u0": (m,), "x_lo": (n,), "x_hi": (n,),
+              "u_lo": (m,), "u_hi": (m,), "eps_x": (n,), "eps_y": (n,), "eps_u": (m,)}
+    for k, shape in shapes.items():
+        if a[k].shape != shape:
+            raise ValueError(f"{path}: field '{k}' has shape {a[k].shape}, expected {shape}")
+    if faces < 1:
+        raise ValueError(f"{path}: field 'H' has no faces")
+    for k in ("eps_x", "eps_y", "eps_u"):
+        if (a[k] < 0).any():
+            raise ValueError(f"{path}: field '{k}' must be >= 0")
+    if not float(a["separation"]) > 0:
+        raise ValueError(f"{path}: field 'separation' must be > 0")
+    try:
+        model.check_io(n, m, where=f"{path}: the network")
+        X, U = Box(a["x_lo"], a["x_hi"]), Box(a["u_lo"], a["u_hi"])
+    except ValueError as e:
+        raise ValueError(f"{path}: fields 'x0' / 'u0' / 'x_lo' / 'x_hi' / 'u_lo' / 'u_hi': {e}") from None
+    digest = fingerprints(model, X, U, a["eps_x"], a["eps_u"], a["eps_y"], [])["model"]
+    if a["model_digest"].dtype.kind != "U" or str(a["model_digest"]) != digest:
+        raise ValueError(f"{path}: field 'model_digest': the set was proven for another network")
+    f = {k: np.asarray(a[k], float) for k in ("H", "h", "K", "x0", "u0", "eps_x", "eps_y", "eps_u")}
+    return cls(**f, state_box=X, control_box=U, model_digest=digest,
+               **{k: float(a[k]) for k in _SCALARS})
