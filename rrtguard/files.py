@@ -1,4 +1,5 @@
-"""Writing result files safely: atomic replaces under unique temporary names, and the lock on a campaign folder.
+"""Writing result files safely: atomic replaces under unique temporary names, and the lock on a campaign folder;
+reading .npz data files safely (``read_npz``: headers first, as data only).
 
 ``atomic_write(path, data)`` writes ``data`` to a temporary file next to ``path`` whose name no other writer uses
 (``.NAME.PID.RANDOM.tmp``), fsyncs it and renames it over ``path``: a reader sees the old file or the new one,
@@ -22,8 +23,8 @@ import stat
 import time
 from pathlib import Path
 
-__all__ = ["regular_file", "npy_header", "atomic_write", "atomic_savefig", "unique_tmp", "remove_stale_tmp",
-           "FolderLock", "FolderBusy", "LOCK_NAME"]
+__all__ = ["regular_file", "npy_header", "read_npz", "BadNpz", "atomic_write", "atomic_savefig", "unique_tmp",
+           "remove_stale_tmp", "FolderLock", "FolderBusy", "LOCK_NAME"]
 
 LOCK_NAME = ".campaign.lock"
 
@@ -51,6 +52,59 @@ def npy_header(f) -> tuple[tuple, object]:
     shape, _, dtype = (np.lib.format.read_array_header_1_0(f) if version == (1, 0) else
                        np.lib.format.read_array_header_2_0(f))
     return shape, dtype
+
+
+class BadNpz(ValueError):
+    """A defect of an .npz data file (the caller names the file around the message)."""
+
+
+def read_npz(path, size: int, fields: dict, optional: dict, what: str, max_entries: int, max_bytes: int) -> dict:
+    """The arrays of the .npz ``path`` (``size`` bytes, from ``regular_file``), read as data only: every member's
+    header first (name in ``fields`` or ``optional``, each name -> the dtype kinds allowed; no objects or records;
+    at most ``max_entries`` numbers in all), so nothing is allocated for a header that claims 10^15 entries; then
+    the values.  Every name of ``fields`` must be there.  ``what`` ("an invariant file") words the messages.
+    BadNpz otherwise."""
+    import zipfile
+
+    import numpy as np
+
+    if size == 0:
+        raise BadNpz("the file is empty")
+    if size > max_bytes:
+        raise BadNpz(f"{size:,} bytes, more than {what} may have ({max_bytes:,})")
+    kinds = {**fields, **optional}
+    try:
+        with zipfile.ZipFile(path) as zf:
+            headers, total = {}, 0
+            for info in zf.infolist():
+                name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+                if name not in kinds or not info.filename.endswith(".npy"):
+                    raise BadNpz(f"unknown member {info.filename!r}")
+                with zf.open(info) as f:
+                    try:
+                        shape, dtype = npy_header(f)
+                    except ValueError as exc:
+                        raise BadNpz(f"field {name}: malformed header ({exc})") from None
+                if dtype.kind not in kinds[name] or dtype.fields is not None or dtype.hasobject:
+                    raise BadNpz(f"field {name}: dtype {dtype} is not allowed here")
+                n = int(np.prod(shape, dtype=object))
+                total += n * (dtype.itemsize if dtype.kind == "U" else 1)
+                if total > max_entries:
+                    raise BadNpz(f"field {name}: claims shape {tuple(shape)}; {what} may hold at most "
+                                 f"{max_entries:,} numbers in all")
+                headers[name] = (tuple(shape), dtype)
+            missing = [k for k in fields if k not in headers]
+            if missing:
+                raise BadNpz(f"missing field{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
+    except zipfile.BadZipFile:
+        raise BadNpz("not a zip archive (truncated or not an .npz file)") from None
+    except (OSError, EOFError, RuntimeError, NotImplementedError) as exc:
+        raise BadNpz(f"{type(exc).__name__}: {exc}") from None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in kinds if k in headers}
+    except Exception as exc:   # a data block shorter than its header claims, a CRC error, ...
+        raise BadNpz(f"unreadable data ({type(exc).__name__}: {exc})") from None
 
 
 def unique_tmp(path: Path) -> Path:

@@ -16,13 +16,12 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from ..boxes import Box
-from ..files import npy_header, regular_file
+from ..files import BadNpz, read_npz, regular_file
 from .invariant_cells import Cells, check_tiling
 from .invariant_compute import HULLS
 
@@ -105,8 +104,7 @@ def save(C, path) -> None:
         raise
 
 
-class _Bad(ValueError):
-    pass
+_Bad = BadNpz   # a field's defect: load names the file around it
 
 
 def load(path, cls):
@@ -123,42 +121,7 @@ def load(path, cls):
 
 
 def _read(path: Path, size: int) -> dict[str, np.ndarray]:
-    if size == 0:
-        raise _Bad("the file is empty")
-    if size > _MAX_BYTES:
-        raise _Bad(f"{size:,} bytes, more than an invariant file may have ({_MAX_BYTES:,})")
-    try:
-        with zipfile.ZipFile(path) as zf:
-            headers, total = {}, 0
-            for info in zf.infolist():
-                name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
-                if name not in _FIELDS and name not in _OPTIONAL or not info.filename.endswith(".npy"):
-                    raise _Bad(f"unknown member {info.filename!r}")
-                with zf.open(info) as f:
-                    try:
-                        shape, dtype = npy_header(f)
-                    except ValueError as exc:
-                        raise _Bad(f"field {name}: malformed header ({exc})") from None
-                if dtype.kind not in {**_FIELDS, **_OPTIONAL}[name] or dtype.fields is not None or dtype.hasobject:
-                    raise _Bad(f"field {name}: dtype {dtype} is not allowed here")
-                n = int(np.prod(shape, dtype=object))
-                total += n * (dtype.itemsize if dtype.kind == "U" else 1)
-                if total > MAX_ENTRIES:
-                    raise _Bad(f"field {name}: claims shape {tuple(shape)}; an invariant file may hold at most "
-                               f"{MAX_ENTRIES:,} numbers in all")
-                headers[name] = (tuple(shape), dtype)
-            missing = [k for k in _FIELDS if k not in headers]
-            if missing:
-                raise _Bad(f"missing field{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
-    except zipfile.BadZipFile:
-        raise _Bad("not a zip archive (truncated or not an .npz file)") from None
-    except (OSError, EOFError, RuntimeError, NotImplementedError) as exc:
-        raise _Bad(f"{type(exc).__name__}: {exc}") from None
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in (*_FIELDS, *_OPTIONAL) if k in headers}
-    except Exception as exc:   # a data block shorter than its header claims, a CRC error, ...
-        raise _Bad(f"unreadable data ({type(exc).__name__}: {exc})") from None
+    return read_npz(path, size, _FIELDS, _OPTIONAL, "an invariant file", MAX_ENTRIES, _MAX_BYTES)
 
 
 def _build(a: dict, cls):
