@@ -138,6 +138,15 @@ def test_files_are_re_proven_and_edits_refused(P, tmp_path):
         with pytest.raises(ValueError, match=msg) as e:
             PolytopeSet.load(tmp_path / name, NET)
         assert name in str(e.value)
+    import os
+
+    os.mkfifo(tmp_path / "fifo.npz")           # never opened: a FIFO would block the reader
+    (tmp_path / "empty.npz").write_bytes(b"")
+    np.savez(tmp_path / "extra.npz", **a, code=np.zeros(1))
+    for name, msg in (("fifo.npz", "not a regular file"), ("empty.npz", "the file is empty"),
+                      ("extra.npz", "unknown member 'code.npy'")):
+        with pytest.raises(ValueError, match=msg):
+            PolytopeSet.load(tmp_path / name, NET)
     b = {k: v for k, v in a.items() if k != "K"}
     np.savez(tmp_path / "missing.npz", **b)
     with pytest.raises(ValueError, match="field 'K' is missing"):

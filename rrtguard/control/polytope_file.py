@@ -1,16 +1,14 @@
 """Polytope-set files (.npz): written atomically, read as data only, re-proven before use.
 
-``save(P, path)`` writes every field (no pickles).  ``load(path, model, cls)`` reads them (``allow_pickle=False``),
-checks each (names, shapes, finite, in range: one ValueError ``"{path}: field ..."``), that the file was proven for
-this network, and then proves the claim again (``polytope_verify.verify``, about 10 s on the cart-pole): a file
-edited by hand is never trusted, whatever it says its slack was.  A proof is cached per file content in this
-process.
+``save(P, path)`` writes every field (no pickles).  ``load(path, model, cls)`` reads them as data only
+(``files.read_npz``: a regular file, every header before any array, no objects), checks each (names, shapes,
+finite, in range: one ValueError ``"{path}: field ..."``), that the file was proven for this network, and then
+proves the claim again (``polytope_verify.verify``, about 10 s on the cart-pole): a file edited by hand is never
+trusted, whatever it says its slack was.  A proof is cached per file content in this process.
 """
 from __future__ import annotations
 
 import hashlib
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +21,8 @@ KIND = "rrtguard polytope set v1"
 _VECTORS = ("x0", "u0", "x_lo", "x_hi", "u_lo", "u_hi", "eps_x", "eps_y", "eps_u")
 _SCALARS = ("separation", "slack", "volume_fraction", "seconds")
 _NAN_OK = ("slack", "volume_fraction", "seconds")
+_KINDS = dict.fromkeys(("kind", "H", "h", "K", "model_digest", *_VECTORS, *_SCALARS), "biufU")
+_MAX_ENTRIES, _MAX_BYTES = 50_000_000, 2**30   # a polytope of 10^6 faces in 50 dims is far past any proof
 _PROVEN: dict = {}
 
 
@@ -34,15 +34,14 @@ def _arrays(P) -> dict[str, np.ndarray]:
 
 
 def save(P, path) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=f".{path.name}.", suffix=".npz")
-    os.close(fd)
-    try:
-        np.savez(tmp, **_arrays(P))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    """Write ``P`` to ``path`` atomically (``files.atomic_write``)."""
+    import io
+
+    from ..files import atomic_write
+
+    buf = io.BytesIO()
+    np.savez(buf, **_arrays(P))
+    atomic_write(path, buf.getvalue())
 
 
 def _content_digest(a: dict) -> str:
@@ -56,26 +55,35 @@ def _content_digest(a: dict) -> str:
 
 
 def is_polytope_file(path) -> bool:
-    """A probe: True for a readable .npz whose 'kind' is ours; anything else (unreadable, empty, corrupt, a cell
-    set) is for the cell sets' loader to name."""
+    """A probe, reading only the 'kind' member (no FIFO opened, no header believed): True for a regular .npz file
+    whose 'kind' is ours; anything else (missing, empty, corrupt, a cell set) is for the cell sets' loader to name."""
+    import zipfile
+
+    from ..files import npy_header, regular_file
+
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return "kind" in z.files and z["kind"].dtype.kind == "U" and str(z["kind"]) == KIND
-    except Exception:   # noqa: BLE001 -- np.load raises OSError, ValueError, EOFError, BadZipFile, ...
+        regular_file(path, "polytope set file")
+        with zipfile.ZipFile(path) as zf, zf.open("kind.npy") as f:
+            shape, dtype = npy_header(f)
+            if shape != () or dtype.kind != "U" or dtype.itemsize > 4 * 256:
+                return False
+            return str(np.frombuffer(f.read(dtype.itemsize), dtype=dtype)[0]) == KIND
+    except Exception:   # noqa: BLE001 -- not ours, whatever it is: ValueError, KeyError, BadZipFile, OSError, ...
         return False
 
 
 def load(path, model, cls):
     """The set (of class ``cls``, ``PolytopeSet``) in ``path``, proven again for ``model``; ValueError
     ``"{path}: ..."`` on any defect."""
+    from ..files import BadNpz, read_npz, regular_file
     from .polytope_verify import verify
 
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            a = {k: z[k] for k in z.files}
-    except Exception as e:   # noqa: BLE001 -- OSError, ValueError, EOFError, BadZipFile, ...: one message
-        raise ValueError(f"{path}: not a readable .npz polytope set ({e})") from None
+    st = regular_file(path, "polytope set file")
+    try:   # every field optional here, any plain dtype: ``_build`` names what is missing or of the wrong kind
+        a = read_npz(path, st.st_size, {}, _KINDS, "a polytope set file", _MAX_ENTRIES, _MAX_BYTES)
+    except BadNpz as e:
+        raise ValueError(f"{path}: not a valid polytope set file ({e})") from None
     P = _build(path, a, model, cls)
     key = _content_digest(a)
     if key in _PROVEN:
