@@ -195,6 +195,12 @@ def test_the_guard_refuses_a_polytope_for_other_inputs(P):
         SafetyGuard(unstable_net(kappa=-0.03), X, U, EX, EU, invariant=P)
     with pytest.raises(ValueError, match="eps_x"):
         SafetyGuard(NET, X, U, 2 * EX, EU, invariant=P)
+    post = Box(P.x0 - 0.01, P.x0 + 0.01)         # an obstacle inside P: its witness would not be certified there
+    with pytest.raises(ValueError, match="meets obstacle 0"):
+        SafetyGuard(NET, X, U, EX, EU, [post], invariant=P)
+    with pytest.raises(ValueError, match="meets obstacle 1"):
+        PolytopePolicy(P, NET, X, U, EX, EU, EY, obstacles=[Box(X.upper - 0.01, X.upper), post])
+    SafetyGuard(NET, X, U, EX, EU, [Box(X.upper - 0.01, X.upper)], invariant=P)   # one P misses: accepted
 
 
 @settings(max_examples=60, deadline=None)

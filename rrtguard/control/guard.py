@@ -88,7 +88,7 @@ class SafetyGuard:
         self.invariant = invariant
         if isinstance(invariant, PolytopeSet):   # every certified box in P: P's faces join the problem
             invariant.check_matches("SafetyGuard: invariant", model, state_box, control_box, problem.eps_x,
-                                    problem.eps_u)
+                                    problem.eps_u, obstacles=list(problem.obstacles))
             if not problem.solver_margin < invariant.separation:
                 raise ValueError(f"SafetyGuard: invariant: the polytope was proven with separation "
                                  f"{invariant.separation:g}, not more than this guard's solver margin "

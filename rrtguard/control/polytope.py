@@ -44,7 +44,7 @@ class PolytopeSet:
     eps_x: np.ndarray
     eps_y: np.ndarray
     eps_u: np.ndarray
-    model_digest: str         # ``polytope_file.model_digest`` of the net it was proven for
+    model_digest: str         # ``invariant.fingerprints(...)['model']`` of the net it was proven for
     separation: float         # every face's proven slack exceeds this
     slack: float = float("nan")        # the smallest proven face slack
     volume_fraction: float = float("nan")   # sampled share of X
@@ -99,13 +99,11 @@ class PolytopeSet:
     def n_faces(self) -> int:
         return int(self.H.shape[0])
 
-    def bounding_box(self) -> Box:
-        """P's box hull, from the proof's record (``info['hull']``) or X."""
-        hull = self.info.get("hull")
-        return Box(*hull) if hull is not None else self.state_box
-
-    def check_matches(self, where: str, model, state_box: Box, control_box: Box, eps_x, eps_u, eps_y=None) -> None:
-        """One ValueError naming ``where`` and the first input that differs from the proof's (eps: larger ones)."""
+    def check_matches(self, where: str, model, state_box: Box, control_box: Box, eps_x, eps_u, eps_y=None,
+                      obstacles=None) -> None:
+        """One ValueError naming ``where`` and the first input that differs from the proof's (eps: larger ones), or
+        the first of ``obstacles`` (boxes of the full state space; None skips) that meets P: the proof says nothing
+        of obstacles, so a P that meets one would leave its witness uncertified there."""
         from .invariant import fingerprints
 
         digest = fingerprints(model, state_box, control_box, eps_x, eps_u, self.eps_y, [])["model"]
@@ -123,6 +121,12 @@ class PolytopeSet:
                                  f"{mine.tolist()} (the proof holds only up to those)")
         if eps_y is not None and not np.all(np.asarray(eps_y, float) <= self.eps_y):
             raise ValueError(f"{where}: eps_y {np.asarray(eps_y).tolist()} exceeds the set's {self.eps_y.tolist()}")
+        if obstacles:
+            from .polytope_verify import obstacle_hits
+
+            hits = obstacle_hits(self, obstacles)
+            if hits:
+                raise ValueError(f"{where}: the polytope meets obstacle {hits[0]}")
 
     def summary(self) -> str:
         return (f"polytope around {np.array2string(self.x0, precision=3)}: {self.n_faces} faces, "

@@ -10,7 +10,7 @@
    certified box sticks out of the linear one -- the net's curvature and the interval image's looseness).  Its
    worst-case spread after j steps is s_j = sum_{i<j} |A_cl^i| |w| (exact for the box hull).  The gain K minimises
    the largest s_inf over its room in X (and in U) -- Nelder-Mead from the best of a few LQR gains: the l1 problem,
-   where LQR is only a start (on the cart-pole 0.71 against LQR's 0.85).
+   where LQR is only a start (on the cart-pole 0.72 of the room against the best LQR gain's 0.85).
 3. D, the estimates' maximal robust positively invariant set of that loop (Kolmanovsky & Gilbert): every
    |A_cl^j d| + s_j + eps_y within X, every |K A_cl^j d| + s_j^u + eps_u within U, j < J; rows implied by the others
    dropped (LPs).  P = D shrunk by eps_y (true states; then D is exactly P's measured centres).
@@ -152,7 +152,6 @@ def _rows(A, B, K, w, X, U, x0, u0, eps_y, eps_u, margin, max_steps=3000):
     norm = np.abs(H).sum(1)
     keep = norm > 0
     H, g = H[keep] / norm[keep, None], g[keep] / norm[keep]
-    H = np.asarray(H)
     # offsets: rows are in deviations d = y - x0; implied by X's box (|H| half-width about X's centre)?
     g_abs = g + H @ x0
     implied = H @ X.center + np.abs(H) @ half <= g_abs
@@ -161,7 +160,7 @@ def _rows(A, B, K, w, X, U, x0, u0, eps_y, eps_u, margin, max_steps=3000):
 
 
 def _reduce(H, g):
-    """Drop every row implied by the others (LPs, HiGHS); first the ones the j = 0 box already implies."""
+    """Drop every row implied by the others (one LP a row, HiGHS)."""
     from scipy.optimize import linprog
 
     keep = np.ones(len(H), bool)
@@ -174,7 +173,7 @@ def _reduce(H, g):
     return H[keep], g[keep]
 
 
-def _sample(H, g, n, rng, box: Box):
+def _sample(H, g, n, rng):
     """Up to n points of {H y <= g}, rejection from its box hull."""
     lo, hi = np.array([lp_range(e, H, g) for e in np.eye(H.shape[1])]).T
     out = []
@@ -183,17 +182,17 @@ def _sample(H, g, n, rng, box: Box):
         out.append(p[np.all(p @ H.T <= g, axis=1)])
         if sum(len(o) for o in out) >= n:
             break
-    return np.vstack(out)[:n], (lo, hi)
+    return np.vstack(out)[:n]
 
 
-def _overshoot(model, pts, x0, u0, A, B, K, eps_x, eps_y, eps_u):
+def _overshoot(model, pts, lin, K, eps_y, eps_u):
     """rho: per dim, how far the certificate's box at the sampled centres sticks out of the linear one."""
+    x0, u0, f0, A, B = lin
     d = pts - x0
     u = u0 + d @ K.T
     lo = np.hstack([pts - eps_y, u - eps_u])
     hi = np.hstack([pts + eps_y, u + eps_u])
     blo, bhi = model.output_bounds(lo, hi, outward=True)
-    f0 = local_affine(model, x0, u0)[0]
     c = f0 + d @ (A + B @ K).T
     r = np.abs(A) @ eps_y + np.abs(B) @ eps_u
     return np.maximum(np.maximum(bhi - (c + r), (c - r) - blo).max(0), 0.0) + np.abs(f0 - x0)
@@ -233,7 +232,7 @@ def design(model, state_box: Box, control_box: Box, eps_x, eps_y, eps_u, x_guess
         if why.endswith(_NOISE):
             break
         if P is not None:
-            test = X.sample(rng, 200_000)
+            test = X.sample(rng, 1_000_000)   # its share of X: standard error under 5e-4
             return PolytopeSet(**{**P.__dict__, "volume_fraction": float(P.contains(test).mean()),
                                   "seconds": time.perf_counter() - t0, "info": {**P.info, "scale": scale}})
     raise ValueError(f"no proven polytope around {np.array2string(x0, precision=4)}: {why}")
@@ -257,9 +256,8 @@ def _attempt(model, X, region, U, lin, eps, sep, digest, tries, samples, rng, sa
         if H is None:
             return None, "the spread leaves no room"
         H, g = _reduce(H, g)
-        pts, hull = _sample(H, g, samples, rng, region)
         if attempt == 0:
-            new = _overshoot(model, pts, x0, u0, A, B, K, eps_x, eps_y, eps_u)
+            new = _overshoot(model, _sample(H, g, samples, rng), lin, K, eps_y, eps_u)
             if np.any(new > rho):   # design again with the measured overshoot before trying to prove
                 rho = np.maximum(rho, 1.1 * new)
                 say(f"  the certified box overshoots the linear one by {np.array2string(new, precision=3)}")
@@ -270,7 +268,7 @@ def _attempt(model, X, region, U, lin, eps, sep, digest, tries, samples, rng, sa
         say(f"  {P.n_faces} faces: {'proven' if proof.ok else proof.reason} ({proof.seconds:.1f} s)")
         if proof.ok:
             return PolytopeSet(**{**P.__dict__, "slack": proof.slack,
-                                  "info": {"hull": hull, "spread_ratio": ratio, "rho": rho.copy(),
+                                  "info": {"spread_ratio": ratio, "rho": rho.copy(),
                                            "tries": attempt + 1, "binaries": proof.binaries}}), ""
         why = proof.reason
         # grow rho where the unproven faces point, by what they lacked (twice over)

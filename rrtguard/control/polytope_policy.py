@@ -41,7 +41,7 @@ class PolytopePolicy:
 
     def __init__(self, P, model, state_box: Box, control_box: Box, eps_x, eps_u, eps_y=None, obstacles=(),
                  margin=None):
-        P.check_matches("PolytopePolicy", model, state_box, control_box, eps_x, eps_u, eps_y)
+        P.check_matches("PolytopePolicy", model, state_box, control_box, eps_x, eps_u, eps_y, list(obstacles))
         self.P = P
         self.margin = P.separation / 200 if margin is None else float(margin)
         self.problem = GuardProblem.build(model, state_box, control_box, eps_x, eps_u, list(obstacles), margin=0.0,

@@ -212,16 +212,12 @@ class Platform:
         from ..control.invariant import InvariantSet
         from ..control.polytope import PolytopeSet
         from ..control.polytope_file import is_polytope_file
-        from ..control.polytope_verify import obstacle_hits
 
         sc = self.scenario
         if is_polytope_file(path):   # a safe polytope (``rrtguard invariant --around-equilibrium``): re-proven
             C = PolytopeSet.load(path, self.model)
             C.check_matches(f"{path}", self.model, sc.state_box, sc.control_box, self.eps_x, self.eps_u,
-                            eps_y=sc.eps_y)
-            hits = obstacle_hits(C, self.guard_obstacles)
-            if hits:
-                raise ValueError(f"{path}: the polytope meets obstacle {hits[0]} of this map")
+                            eps_y=sc.eps_y, obstacles=self.guard_obstacles)
         else:
             C = InvariantSet.load(path)
             C.check_matches(f"{path}", self.model, sc.state_box, sc.control_box, self.eps_x, self.eps_u,
