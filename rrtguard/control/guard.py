@@ -86,16 +86,9 @@ class SafetyGuard:
         problem = GuardProblem.build(model, state_box, control_box, eps_x, eps_u, obstacles, weights=weights,
                                      u_weights=u_weights, margin=margin, cert_margin=cert_margin)
         self.invariant = invariant
-        if isinstance(invariant, PolytopeSet):   # every certified box in P: P's faces join the problem
-            invariant.check_matches("SafetyGuard: invariant", model, state_box, control_box, problem.eps_x,
-                                    problem.eps_u, obstacles=list(problem.obstacles))
-            if not problem.solver_margin < invariant.separation:
-                raise ValueError(f"SafetyGuard: invariant: the polytope was proven with separation "
-                                 f"{invariant.separation:g}, not more than this guard's solver margin "
-                                 f"{problem.solver_margin:g}")
-            problem = problem.with_faces(invariant.H, invariant.h)
-        elif invariant is not None:  # every certified box must lie in C: X minus C as extra obstacles (``invariant``)
-            if not hasattr(invariant, "complement_boxes"):
+        if invariant is not None:
+            polytope = isinstance(invariant, PolytopeSet)
+            if not (polytope or hasattr(invariant, "complement_boxes")):
                 raise ValueError(f"SafetyGuard: invariant must be an InvariantSet or a PolytopeSet, got "
                                  f"{type(invariant).__name__}")
             invariant.check_matches("SafetyGuard: invariant", model, state_box, control_box, problem.eps_x,
@@ -104,9 +97,11 @@ class SafetyGuard:
                 raise ValueError(f"SafetyGuard: invariant: the set's witnesses keep separation "
                                  f"{invariant.separation:g}, not more than this guard's solver margin "
                                  f"{problem.solver_margin:g}")
-            if invariant.steps > 1:   # returns within k steps: C binds a plan's last box (the k-step theorem)
+            if polytope:              # every certified box in P: P's faces join the problem
+                problem = problem.with_faces(invariant.H, invariant.h)
+            elif invariant.steps > 1:   # returns within k steps: C binds a plan's last box (the k-step theorem)
                 problem = problem.with_terminal(invariant.complement_boxes())
-            else:                     # control invariant: every box in C
+            else:                     # control invariant: every box in C: X minus C as extra obstacles
                 problem = problem.with_obstacles(invariant.complement_boxes())
         self.problem = problem
         o = self.options
