@@ -28,6 +28,7 @@ __all__ = ["Images"]
 
 _U = np.finfo(np.float64).eps / 2
 _COLS = 4096   # columns per matmul (see ``Images._net``)
+_GROUP = 128   # boxes tested against their nearby obstacles at once (``Images._clear``)
 
 
 class Images:
@@ -172,13 +173,58 @@ class Images:
                 ok &= (lo[d] >= X.lower[d] + s) & (hi[d] <= X.upper[d] - s)
         rows = np.flatnonzero(ok if near is None else ok & near)
         if rows.size and obs_lo.shape[0]:
-            r_lo, r_hi = lo[:, rows], hi[:, rows]
-            clear = np.ones(rows.size, bool)
-            for o_lo, o_hi in _copies(obs_lo, obs_hi, self.periodic, self.period):
-                gap = np.max(np.maximum(o_lo[:, None] - r_hi, r_lo - o_hi[:, None]), axis=0)
-                clear &= gap > s
-            ok[rows] = clear
+            ok[rows] = self._clear(lo[:, rows], hi[:, rows], obs_lo, obs_hi, s)
         return ok
+
+    def _clear(self, r_lo, r_hi, obs_lo, obs_hi, s: float) -> np.ndarray:
+        """(N,) True where the box keeps l_inf gap > s from every obstacle and its periodic copies.
+
+        The boxes are sorted into nearby groups of ``_GROUP`` (Z-order of their centres); a group is tested against the
+        obstacles within s of the group's bounding box only -- an obstacle farther than s from the hull along some
+        axis is farther from each box of the group (the rounded difference is monotone), so the answer is the
+        all-pairs test's, bit for bit, at a fraction of the pairs (a car's 252 body boxes x 3 copies)."""
+        o_lo, o_hi = self._obstacle_copies(obs_lo, obs_hi)
+        n = r_lo.shape[1]
+        order = np.argsort(_z_order(0.5 * (r_lo + r_hi), self.X), kind="stable")
+        clear = np.empty(n, bool)
+        for start in range(0, n, _GROUP):
+            idx = order[start:start + _GROUP]
+            b_lo, b_hi = r_lo[:, idx], r_hi[:, idx]
+            h_lo, h_hi = b_lo.min(axis=1), b_hi.max(axis=1)
+            near = ~np.any((o_lo - h_hi > s) | (h_lo - o_hi > s), axis=1)
+            if not near.any():
+                clear[idx] = True
+                continue
+            c_lo, c_hi = o_lo[near], o_hi[near]
+            gap = np.maximum(c_lo[:, 0, None] - b_hi[0], b_lo[0] - c_hi[:, 0, None])
+            for d in range(1, self.n_x):
+                np.maximum(gap, np.maximum(c_lo[:, d, None] - b_hi[d], b_lo[d] - c_hi[:, d, None]), out=gap)
+            clear[idx] = np.all(gap > s, axis=0)
+        return clear
+
+    def _obstacle_copies(self, obs_lo, obs_hi) -> tuple[np.ndarray, np.ndarray]:
+        """(K, n) each: every obstacle and its copies one period either way (``_copies``), cached per obstacle set."""
+        key = (np.shape(obs_lo), np.asarray(obs_lo, np.float64).tobytes(), np.asarray(obs_hi, np.float64).tobytes())
+        if getattr(self, "_copies_key", None) != key:
+            pairs = list(_copies(obs_lo, obs_hi, self.periodic, self.period))
+            self._copies_val = (np.array([a for a, _ in pairs], np.float64).reshape(-1, self.n_x),
+                                np.array([b for _, b in pairs], np.float64).reshape(-1, self.n_x))
+            self._copies_key = key
+        return self._copies_val
+
+
+def _z_order(points: np.ndarray, X: Box, bits: int = 6) -> np.ndarray:
+    """(N,) Morton keys of (n, N) points on a 2^bits grid over X: sorted by it, neighbours in the order lie close in
+    every dimension (a group's hull stays small)."""
+    n = points.shape[0]
+    bits = min(bits, 62 // max(n, 1))
+    q = np.clip((points - X.lower[:, None]) / X.width[:, None] * (1 << bits), 0, (1 << bits) - 1)
+    q = np.nan_to_num(q).astype(np.int64)
+    key = np.zeros(points.shape[1], np.int64)
+    for b in range(bits):
+        for d in range(n):
+            key |= ((q[d] >> b) & 1) << (b * n + d)
+    return key
 
 
 def _copies(obs_lo, obs_hi, periodic, period):
