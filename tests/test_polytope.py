@@ -119,6 +119,13 @@ def test_no_design_without_a_stabilising_control():
         design_polytope(unstable_net(b=0.0), X, U, EX, EY, EU)
 
 
+def test_no_design_where_the_net_has_no_equilibrium():
+    """With u >= 3 the saddle's fixed points x1 = -u / G lie outside X: Newton stops at X's and U's edges, where the
+    state still drifts (0.03 a step, more than one step's noise), and that point is not called an equilibrium."""
+    with pytest.raises(ValueError, match="no equilibrium inside X and U.*still moves"):
+        design_polytope(NET, X, Box([3.0], [4.0]), EX, EY, EU)
+
+
 def test_files_are_re_proven_and_edits_refused(P, tmp_path):
     f = tmp_path / "P.npz"
     P.save(f)
