@@ -47,7 +47,7 @@ def test_grouped_obstacle_test_is_the_all_pairs_test(seed, n, n_obs, n_box, peri
 
 
 def test_obstacle_copies_follow_a_changed_obstacle_set():
-    """The copies are cached per obstacle set: another set (or the same arrays edited) is not answered from the cache."""
+    """The copies are cached per obstacle set: another set (or the same arrays edited) is not answered from cache."""
     X = Box([0.0, 0.0], [10.0, 10.0])
     net = ReluMLP([(np.ones((2, 3)), np.zeros(2)), (np.eye(2), np.zeros(2))])
     img = Images(net, X, Box([-1.0], [1.0]), np.zeros(2), np.zeros(1))
