@@ -126,6 +126,24 @@ def test_no_design_where_the_net_has_no_equilibrium():
         design_polytope(NET, X, Box([3.0], [4.0]), EX, EY, EU)
 
 
+def test_meets_and_extent(P):
+    """P's bounding box holds every sampled state of P and each of its faces is touched (an LP optimum); a box beyond
+    it in one dimension misses P, a box around the equilibrium meets it."""
+    ext = P.extent()
+    pts = X.sample(np.random.default_rng(1), 200_000)
+    inside = pts[P.contains(pts)]
+    assert inside.size and np.all((inside >= ext.lower - 1e-9) & (inside <= ext.upper + 1e-9))
+    assert np.all(inside.min(axis=0) >= ext.lower - 1e-9) and np.all(ext.width > 0)
+    assert P.meets(Box(P.x0 - 1e-6, P.x0 + 1e-6))
+    for d in range(X.dim):
+        lo, hi = X.lower.copy(), X.upper.copy()
+        lo[d] = ext.upper[d] + 1e-6
+        hi[d] = max(hi[d], lo[d])
+        assert not P.meets(Box(lo, hi))
+        lo[d] = ext.upper[d] - 1e-6
+        assert P.meets(Box(lo, hi))   # the face is attained
+
+
 def test_files_are_re_proven_and_edits_refused(P, tmp_path):
     f = tmp_path / "P.npz"
     P.save(f)

@@ -318,6 +318,25 @@ class InvariantSet:
         res &= inx
         return bool(res[0]) if p.ndim == 1 else res
 
+    def meets(self, box: Box) -> bool:
+        """Some point of the closed ``box`` lies in C (a leaf of C meets it; periodic dims wrap)."""
+        X = self.state_box
+        lo, hi = np.array(box.lower, np.float64), np.array(box.upper, np.float64)
+        for d in range(self.dim):
+            if d not in self.periodic:
+                lo[d], hi[d] = max(lo[d], X.lower[d]), min(hi[d], X.upper[d])
+        if np.any(lo > hi):
+            return False
+        return bool(self.alive[self.cells.leaves_meeting(lo, hi)].any())
+
+    def extent(self) -> Box:
+        """C's bounding box (X when C is empty)."""
+        ids = np.flatnonzero(self.alive)
+        if ids.size == 0:
+            return self.state_box
+        lo, hi = self.cells.bounds(ids)
+        return Box(lo.min(axis=0), hi.max(axis=0))
+
     def witnesses_for(self, lo, hi) -> list[np.ndarray]:
         """The witness sequences ((j, n_u) each, 1 <= j <= ``steps``) of the cells of C that meet the box
         [lo, hi], best first: the cell with the largest overlap with the box first, then shorter returns.  A

@@ -59,6 +59,19 @@ class PolytopeSet:
         x = np.asarray(x, float)
         return np.all(x @ self.H.T <= self.h, axis=-1)
 
+    def meets(self, box: Box) -> bool:
+        """Some point of the closed ``box`` lies in P (a feasibility LP)."""
+        from .polytope_verify import obstacle_hits
+
+        return bool(obstacle_hits(self, [box]))
+
+    def extent(self) -> Box:
+        """P's bounding box (an LP per face of it)."""
+        from .polytope_verify import lp_range
+
+        ends = [lp_range(np.eye(self.H.shape[1])[d], self.H, self.h) for d in range(self.H.shape[1])]
+        return Box([a for a, _ in ends], [b for _, b in ends])
+
     def domain(self) -> np.ndarray:
         """The right-hand side of D = {y : H y <= h + |H| eps_y}: every measured centre of a state in P."""
         return self.h + np.abs(self.H) @ self.eps_y

@@ -292,10 +292,31 @@ class Platform:
         filt, C = self.planner_filter() if settings.body else None, self.invariant
         note = ""
         if C is not None:  # tree nodes inside the invariant set: the guard can hold every one of them
+            self._check_goal_in(C, settings)
             filt = C.contains if filt is None else (lambda x, f=filt: np.asarray(f(x), bool) & C.contains(x))
             note = "inside the invariant set of [guard] invariant"
         return plan(scenario, self.model, settings, seed=seed, progress=progress, state_filter=filt,
                     filter_note=note)
+
+    def _check_goal_in(self, C, settings) -> None:
+        """PlanningError at once when no state within the goal tolerance of the goal (per plane dimension, a box
+        that holds the planner's l1 ball) lies in the invariant set: every tree node must lie in it, so no search
+        could reach the goal."""
+        from ..planning.rrt import PlanningError
+
+        sc = self.scenario
+        P, g, tol = list(sc.plane), np.asarray(sc.goal, np.float64), float(settings.goal_tolerance)
+        lo, hi = sc.state_box.lower.copy(), sc.state_box.upper.copy()
+        lo[P], hi[P] = g - tol, g + tol
+        if C.meets(Box(lo, hi)):
+            return
+        ext = C.extent()
+        names = (sc.model or {}).get("state_names") or [f"x{d}" for d in range(sc.state_box.dim)]
+        span = ", ".join(f"{names[d]} in [{ext.lower[d]:.4g}, {ext.upper[d]:.4g}]" for d in P)
+        raise PlanningError(f"{sc.path or sc.name}: [task] goal {g.tolist()} lies outside the set of [guard] "
+                            f"invariant ({sc.guard.get('invariant')}): every tree node must lie in it, so no plan "
+                            f"can reach the goal; the set spans {span}: move the goal inside it, or plan without "
+                            f"[guard] invariant")
 
     def plane_point(self, x) -> np.ndarray:
         return np.asarray(x, dtype=np.float64)[..., list(self.plane_dims)]
