@@ -29,6 +29,7 @@ __all__ = ["Images"]
 _U = np.finfo(np.float64).eps / 2
 _COLS = 4096   # columns per matmul (see ``Images._net``)
 _GROUP = 128   # boxes tested against their nearby obstacles at once (``Images._clear``)
+_FEW = 16      # obstacles (with their periodic copies) up to which every box meets every one (``Images._clear``)
 
 
 class Images:
@@ -185,6 +186,11 @@ class Images:
         all-pairs test's, bit for bit, at a fraction of the pairs (a car's 252 body boxes x 3 copies)."""
         o_lo, o_hi = self._obstacle_copies(obs_lo, obs_hi)
         n = r_lo.shape[1]
+        if o_lo.shape[0] <= _FEW:   # a pass per obstacle over all boxes beats sorting them (2 walls: 4.6 vs 39 ms)
+            clear = np.ones(n, bool)
+            for lo_, hi_ in zip(o_lo, o_hi, strict=True):
+                clear &= np.max(np.maximum(lo_[:, None] - r_hi, r_lo - hi_[:, None]), axis=0) > s
+            return clear
         order = np.argsort(_z_order(0.5 * (r_lo + r_hi), self.X), kind="stable")
         clear = np.empty(n, bool)
         for start in range(0, n, _GROUP):
