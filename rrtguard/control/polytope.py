@@ -60,10 +60,13 @@ class PolytopeSet:
         return np.all(x @ self.H.T <= self.h, axis=-1)
 
     def meets(self, box: Box) -> bool:
-        """Some point of the closed ``box`` lies in P (a feasibility LP)."""
-        from .polytope_verify import obstacle_hits
+        """Some point of the closed ``box`` lies in P: False only when the feasibility LP proves P cap box empty (a
+        numerical failure counts as meeting, so a caller that refuses on False never refuses on a doubt)."""
+        from scipy.optimize import linprog
 
-        return bool(obstacle_hits(self, [box]))
+        r = linprog(np.zeros(self.H.shape[1]), A_ub=self.H, b_ub=self.h,
+                    bounds=list(zip(box.lower, box.upper, strict=True)), method="highs")
+        return r.status != 2
 
     def extent(self) -> Box:
         """P's bounding box (an LP per face of it)."""
