@@ -124,6 +124,11 @@ def test_no_design_where_the_net_has_no_equilibrium():
     state still drifts (0.03 a step, more than one step's noise), and that point is not called an equilibrium."""
     with pytest.raises(ValueError, match="no equilibrium inside X and U.*still moves"):
         design_polytope(NET, X, Box([3.0], [4.0]), EX, EY, EU)
+    z = np.zeros(2)   # without noise the saddle's own fixed point (0, 0) at u = 0 is still one
+    try:
+        design_polytope(NET, X, U, z, z, np.zeros(1))
+    except ValueError as e:
+        assert "no equilibrium" not in str(e)
 
 
 def test_meets_and_extent(P):

@@ -219,7 +219,7 @@ def design(model, state_box: Box, control_box: Box, eps_x, eps_y, eps_u, x_guess
     drift, noise = np.abs(f0 - x0), np.abs(A) @ eps_y + np.abs(B) @ eps_u + eps_x + eps_y
     # Newton on a piecewise-affine net lands on a fixed point to rounding; one that stopped at X's or U's edge with
     # the state still moving found none (a car cannot stop: v >= 2 m/s moves it 0.2 m a step, under its 0.67 noise)
-    if (drift > 1e-3 * noise).any():
+    if (drift > np.maximum(1e-3 * noise, 1e-9 * (1.0 + np.abs(x0)))).any():   # (rounding room when eps = 0)
         raise ValueError(f"the net has no equilibrium inside X and U near the guess: the nearest point found, x "
                          f"{np.array2string(x0, precision=4)} with u {np.array2string(u0, precision=4)}, still moves "
                          f"by {np.array2string(f0 - x0, precision=3)} a step")
