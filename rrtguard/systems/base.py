@@ -311,12 +311,23 @@ class Platform:
         if C.meets(Box(lo, hi)):
             return
         ext = C.extent()
-        names = (sc.model or {}).get("state_names") or [f"x{d}" for d in range(sc.state_box.dim)]
+        names = self.state_names
         span = ", ".join(f"{names[d]} in [{ext.lower[d]:.4g}, {ext.upper[d]:.4g}]" for d in P)
         raise PlanningError(f"{sc.path or sc.name}: [task] goal {g.tolist()} lies outside the set of [guard] "
                             f"invariant ({sc.guard.get('invariant')}): every tree node must lie in it, so no plan "
                             f"can reach the goal; the set spans {span}: move the goal inside it, or plan without "
                             f"[guard] invariant")
+
+    # -- names (from the map's [model] table) ----------------------------------------------------------------
+    @property
+    def state_names(self) -> tuple:
+        m = self.scenario.model or {}
+        return m.get("state_names") or tuple(f"x{i}" for i in range(self.scenario.state_box.dim))
+
+    @property
+    def control_names(self) -> tuple:
+        m = self.scenario.model or {}
+        return m.get("control_names") or tuple(f"u{i}" for i in range(self.scenario.control_box.dim))
 
     def plane_point(self, x) -> np.ndarray:
         return np.asarray(x, dtype=np.float64)[..., list(self.plane_dims)]

@@ -142,17 +142,7 @@ class CustomPlatform(Platform):
         """The map's [model] dt (seconds per step), if it gives one."""
         return (self.scenario.model or {}).get("dt")
 
-    # -- names and labels (from the map's [model] table) ---------------------------------------------------
-    @property
-    def state_names(self) -> tuple:
-        m = self.scenario.model or {}
-        return m.get("state_names") or tuple(f"x{i}" for i in range(self.scenario.state_box.dim))
-
-    @property
-    def control_names(self) -> tuple:
-        m = self.scenario.model or {}
-        return m.get("control_names") or tuple(f"u{i}" for i in range(self.scenario.control_box.dim))
-
+    # -- labels (from the map's [model] names; ``Platform.state_names``) ------------------------------------
     @property
     def plane_labels(self) -> tuple:
         sc = self.scenario
