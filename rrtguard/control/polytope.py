@@ -60,13 +60,12 @@ class PolytopeSet:
         return np.all(x @ self.H.T <= self.h, axis=-1)
 
     def meets(self, box: Box) -> bool:
-        """Some point of the closed ``box`` lies in P: False only when the feasibility LP proves P cap box empty (a
-        numerical failure counts as meeting, so a caller that refuses on False never refuses on a doubt)."""
-        from scipy.optimize import linprog
+        """Some point of the closed ``box`` lies in P: False only when the feasibility LP proves P cap box empty
+        (``polytope_verify.obstacle_hits``: a numerical failure counts as meeting, so a caller that refuses on False
+        never refuses on a doubt)."""
+        from .polytope_verify import obstacle_hits
 
-        r = linprog(np.zeros(self.H.shape[1]), A_ub=self.H, b_ub=self.h,
-                    bounds=list(zip(box.lower, box.upper, strict=True)), method="highs")
-        return r.status != 2
+        return bool(obstacle_hits(self, [box]))
 
     def extent(self) -> Box:
         """P's bounding box (an LP per face of it)."""

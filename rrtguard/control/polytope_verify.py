@@ -54,12 +54,14 @@ def lp_range(c, H, g) -> tuple[float, float]:
 
 
 def obstacle_hits(P, obstacles) -> list[int]:
-    """Indices of the obstacle boxes that meet P (closed sets; one feasibility LP each)."""
+    """Indices of the boxes that meet P (closed sets; one feasibility LP each).  A box counts as meeting P unless the
+    LP proves P cap box empty (status 2): a numerical failure is a hit, so a caller that refuses P, or a goal, on a
+    hit errs only towards refusing."""
     hits = []
     for i, o in enumerate(obstacles):
         r = linprog(np.zeros(P.H.shape[1]), A_ub=P.H, b_ub=P.h, bounds=list(zip(o.lower, o.upper, strict=True)),
                     method="highs")
-        if r.status == 0:
+        if r.status != 2:
             hits.append(i)
     return hits
 
