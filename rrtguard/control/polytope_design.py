@@ -199,6 +199,12 @@ def _overshoot(model, pts, lin, K, eps_y, eps_u):
 
 
 _NOISE = " from the noise alone"
+
+
+def _step_noise(A, B, eps_x, eps_y, eps_u):
+    """|A| eps_y + |B| eps_u + eps_x + eps_y: one step's worst-case push on the estimate's error under the loop
+    (the measured centre's error through A, the actuator's through B, the model's, the next measurement's)."""
+    return np.abs(A) @ eps_y + np.abs(B) @ eps_u + eps_x + eps_y
 SCALES = (1.0, 0.6, 0.35, 0.2)   # the regions tried: X shrunk about x0 (the remainder shrinks with the region)
 
 
@@ -216,7 +222,7 @@ def design(model, state_box: Box, control_box: Box, eps_x, eps_y, eps_u, x_guess
     if not (X.contains(x0) and U.contains(u0)):
         raise ValueError("no equilibrium of the net inside X and U near the guess")
     f0, A, B = local_affine(model, x0, u0)
-    drift, noise = np.abs(f0 - x0), np.abs(A) @ eps_y + np.abs(B) @ eps_u + eps_x + eps_y
+    drift, noise = np.abs(f0 - x0), _step_noise(A, B, eps_x, eps_y, eps_u)
     # Newton on a piecewise-affine net lands on a fixed point to rounding; one that stopped at X's or U's edge with
     # the state still moving found none (a car cannot stop: v >= 2 m/s moves it 0.2 m a step, under its 0.67 noise)
     if (drift > np.maximum(1e-3 * noise, 1e-9 * (1.0 + np.abs(x0)))).any():   # (rounding room when eps = 0)
@@ -250,7 +256,7 @@ def _attempt(model, X, region, U, lin, eps, sep, digest, tries, samples, rng, sa
     x0, u0, f0, A, B = lin
     eps_x, eps_y, eps_u = eps
     room_x, room_u = _room(region, x0) - eps_y, _room(U, u0) - eps_u
-    base = np.abs(A) @ eps_y + np.abs(B) @ eps_u + eps_x + eps_y + np.abs(f0 - x0)
+    base = _step_noise(A, B, eps_x, eps_y, eps_u) + np.abs(f0 - x0)
     rho, K, why = np.zeros_like(base), None, ""
     for attempt in range(tries):
         w = base + rho + 4.0 * sep   # every face needs slack above the separation
