@@ -1,7 +1,12 @@
-"""The invariant search's obstacle test on the car maze, side by side in one run: every box against every obstacle
-(how ``Images.safe`` tested before) and the grouped test (``Images._clear``: boxes sorted into nearby groups, each
-group against the obstacles within s of its hull).  The car's obstacles are its 252 heading-binned body boxes, with
-periodic copies 756; the heading wraps (a copy of ``maps/car_maze.toml`` with ``[bounds] periodic = [2]``).
+"""The invariant search's obstacle test on the car maze, side by side in one run.
+
+- All pairs: every box against every obstacle. This is how ``Images.safe`` tested before, and how it still tests
+  up to 16 obstacles.
+- Grouped (``Images._clear``): the boxes are sorted into nearby groups, and each group is tested only against the
+  obstacles within s of its hull.
+
+The car's obstacles are its 252 heading-binned body boxes, 756 with their periodic copies. The heading wraps (a copy
+of ``maps/car_maze.toml`` with ``[bounds] periodic = [2]``).
 
 1. One call: batches of 4,096 boxes of real witness chains (Y^(c) of 36 x 36 x 26 cells, 1-10 steps of random grid
    controls), ms per call (median / p90 / max), and whether the two answers agree on every box.
@@ -13,6 +18,7 @@ periodic copies 756; the heading wraps (a copy of ``maps/car_maze.toml`` with ``
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import tempfile
 import time
@@ -26,19 +32,21 @@ sys.path.insert(0, str(ROOT))
 from rrtguard.control import invariant_image  # noqa: E402
 from rrtguard.control.invariant_cells import Cells  # noqa: E402
 from rrtguard.control.invariant_compute import Recursion, control_grid, measured_hulls  # noqa: E402
-from rrtguard.control.invariant_image import Images, _copies  # noqa: E402
+from rrtguard.control.invariant_image import Images  # noqa: E402
 from rrtguard.systems import load_scenario, make_platform  # noqa: E402
 
 EPS_Y = np.array([0.3, 0.3, 0.01])
 
 
-def all_pairs(self, r_lo, r_hi, obs_lo, obs_hi, s):
-    """The test as it was: one pass over the boxes per obstacle copy."""
-    clear = np.ones(r_lo.shape[1], bool)
-    for o_lo, o_hi in _copies(obs_lo, obs_hi, self.periodic, self.period):
-        gap = np.max(np.maximum(o_lo[:, None] - r_hi, r_lo - o_hi[:, None]), axis=0)
-        clear &= gap > s
-    return clear
+class all_pairs:   # noqa: N801 -- a context, read as a mode: `with all_pairs(): ...`
+    """The test as it was, one pass over the boxes per obstacle copy: ``Images._clear``'s own path for few obstacles,
+    taken for any number while the context is open."""
+
+    def __enter__(self):
+        self.few, invariant_image._FEW = invariant_image._FEW, 10**9
+
+    def __exit__(self, *exc):
+        invariant_image._FEW = self.few
 
 
 def car_maze():
@@ -83,7 +91,8 @@ def main() -> None:
         for _ in range(int(rng.integers(1, 11))):
             lo, hi = img.image(lo, hi, rng.integers(0, len(u_grid), 4096))
         t = time.perf_counter()
-        old = all_pairs(img, lo, hi, obs_lo, obs_hi, s)
+        with all_pairs():
+            old = img._clear(lo, hi, obs_lo, obs_hi, s)
         t_old.append(time.perf_counter() - t)
         t = time.perf_counter()
         new = img._clear(lo, hi, obs_lo, obs_hi, s)
@@ -98,20 +107,15 @@ def main() -> None:
 
     base = [int(c) for c in a.cells.split(",")]
     print(f"\n2. the fixed point, {' x '.join(map(str, base))} cells, k = 10, 3 x 3 controls")
-    grouped = Images._clear
-    for name, test in (("all pairs", all_pairs), ("grouped", grouped)):
-        Images._clear = test
-        try:
+    for name, mode in (("all pairs", all_pairs), ("grouped", contextlib.nullcontext)):
+        with mode():
             img2 = Images(pf.model, sc.state_box, sc.control_box, pf.eps_x, pf.eps_u, periodic=(2,))
             rec = Recursion(img2, Cells(sc.state_box, base, periodic=(2,)), EPS_Y, obs_lo, obs_hi, u_grid, 10, s)
             t = time.perf_counter()
             rec.run()
             dt = time.perf_counter() - t
-        finally:
-            Images._clear = grouped
         print(f"   {name:9s} {dt:8.1f} s, {int(rec.alive.sum()):,} of {len(rec.cells):,} cells kept, "
               f"{rec.iterations} iterations")
-    assert invariant_image.Images._clear is grouped
 
 
 if __name__ == "__main__":
