@@ -28,6 +28,10 @@ Obstacles.  Every obstacle is checked, through the problem's index (``obstacles.
 within a growing distance of B are searched until the nearest is found, which is exactly the scan's minimum
 (tests/test_obstacle_index.py), at a cost that does not grow with the map.
 
+Pass-through nets.  Where the problem carries an ``increments.IncrementTable`` (a k-step set's grid controls on a
+net that passes the state through, the car's), a control of that grid gets the table's box too, intersected in:
+both enclose the exact reachable set, so their intersection does; it is the box the set's search computed.
+
 Horizons.  A plan of N > 1 controls that the interval chain rejects is checked once more with every box
 intersected with the symbolic chain's box at the same controls (``certify_chain``, ``rrtguard.symbolic``:
 one-shot propagation of the unrolled horizon, rounded outward with Higham's gamma bounds like
@@ -85,6 +89,15 @@ def certify_box(problem: GuardProblem, lo_x, hi_x, u, margin: float | None = Non
                                                    outward=True).output
     lo = np.nextafter(out_lo - problem.eps_x, -np.inf)  # eq. mip_actual_reachable, rounded outward (as Box.grow)
     hi = np.nextafter(out_hi + problem.eps_x, np.inf)
+    table = problem.increments
+    a = None if table is None else table.index(uv)
+    if a is not None:   # a pass-through net at a table control: the table's box, intersected in (``increments``)
+        tl, th = table.image(np.asarray(lo_x, np.float64)[:, None], np.asarray(hi_x, np.float64)[:, None],
+                             np.array([a]))
+        tl, th = np.nextafter(tl[:, 0] - problem.eps_x, -np.inf), np.nextafter(th[:, 0] + problem.eps_x, np.inf)
+        if np.isfinite(tl).all() and np.isfinite(th).all():
+            lo, hi = np.maximum(lo, tl), np.minimum(hi, th)
+            hi = np.maximum(lo, hi)  # both contain the (nonempty) reachable set: only rounding slack can cross
     if within is not None and np.isfinite(within[0]).all() and np.isfinite(within[1]).all():
         # either bound is valid per coordinate; the other's only where it is tighter by more than rounding
         # noise, so a box the interval chain gets right (an affine net) stays bit for bit the same

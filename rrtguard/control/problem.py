@@ -90,6 +90,9 @@ class GuardProblem:
     # a safe polytope every certified box must lie in, (H, h): {x : H x <= h} (a ``PolytopeSet``'s P); the tiers'
     # MILP keeps each box's faces the solver margin inside, the certificate demands its own margin
     faces: tuple | None = None
+    # certified boxes of a pass-through net at a set's grid controls (``increments.IncrementTable``): the
+    # certificate intersects them in for those controls
+    increments: object | None = None
 
     @property
     def n_x(self) -> int:
@@ -102,7 +105,7 @@ class GuardProblem:
     @classmethod
     def build(cls, model: ReluMLP, state_box: Box, control_box: Box, eps_x, eps_u, obstacles=(), *, weights=None,
               u_weights=None, margin: float | None = None, cert_margin: float | None = None,
-              terminal=(), faces=None, where: str = "SafetyGuard") -> GuardProblem:
+              terminal=(), faces=None, increments=None, where: str = "SafetyGuard") -> GuardProblem:
         """Validate the inputs (a ValueError starting with ``where`` names the argument) and derive the rest."""
         ex, eu = check_model_inputs(model, state_box, control_box, eps_x, eps_u, where)
         check_eps_x(ex, state_box, f"{where}: eps_x")
@@ -137,34 +140,42 @@ class GuardProblem:
                    index=ObstacleIndex(obs_lo, obs_hi), grown_index=ObstacleIndex(og_lo, og_hi), global_pre=glob.pre,
                    terminal=terminal, term_lo=t_lo, term_hi=t_hi, tg_lo=t_lo - m_s, tg_hi=t_hi + m_s,
                    term_index=ObstacleIndex(t_lo, t_hi), term_grown_index=ObstacleIndex(t_lo - m_s, t_hi + m_s),
-                   faces=faces)
+                   faces=faces, increments=increments)
 
     def with_obstacles(self, extra, where: str = "SafetyGuard") -> GuardProblem:
         """The same problem (same margins) with more obstacles (an invariant set's complement)."""
         return GuardProblem.build(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u,
                                   self.obstacles + tuple(extra), weights=self.weights, u_weights=self.u_weights,
                                   margin=self.solver_margin, cert_margin=self.cert_margin, terminal=self.terminal,
-                                  faces=self.faces, where=where)
+                                  faces=self.faces, increments=self.increments, where=where)
 
     def with_terminal(self, boxes, where: str = "SafetyGuard") -> GuardProblem:
         """The same problem with boxes only a plan's last box must miss (X minus a k-step set C)."""
         return GuardProblem.build(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u,
                                   self.obstacles, weights=self.weights, u_weights=self.u_weights,
                                   margin=self.solver_margin, cert_margin=self.cert_margin,
-                                  terminal=self.terminal + tuple(boxes), faces=self.faces, where=where)
+                                  terminal=self.terminal + tuple(boxes), faces=self.faces, increments=self.increments,
+                                  where=where)
 
     def with_faces(self, H, h, where: str = "SafetyGuard") -> GuardProblem:
         """The same problem with a safe polytope {x : H x <= h} every certified box must lie in."""
         return GuardProblem.build(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u,
                                   self.obstacles, weights=self.weights, u_weights=self.u_weights,
                                   margin=self.solver_margin, cert_margin=self.cert_margin, terminal=self.terminal,
-                                  faces=(H, h), where=where)
+                                  faces=(H, h), increments=self.increments, where=where)
+
+    def with_increments(self, table, where: str = "SafetyGuard") -> GuardProblem:
+        """The same problem with an ``IncrementTable`` (or None) the certificate uses at its controls."""
+        return GuardProblem.build(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u,
+                                  self.obstacles, weights=self.weights, u_weights=self.u_weights,
+                                  margin=self.solver_margin, cert_margin=self.cert_margin, terminal=self.terminal,
+                                  faces=self.faces, increments=table, where=where)
 
     def with_u_weights(self, u_weights, where: str = "SafetyGuard") -> GuardProblem:
         return GuardProblem.build(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u,
                                   self.obstacles, weights=self.weights, u_weights=u_weights,
                                   margin=self.solver_margin, cert_margin=self.cert_margin, terminal=self.terminal,
-                                  faces=self.faces, where=where)
+                                  faces=self.faces, increments=self.increments, where=where)
 
     def control_input(self, u) -> tuple[np.ndarray, np.ndarray]:
         """[max(U_lo, u - eps_u), min(U_hi, u + eps_u)] (eq. mip_input_u) for controls u (..., n_u), in plain
