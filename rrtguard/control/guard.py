@@ -28,6 +28,7 @@ from ..measurement import MeasuredSet
 from ..model import ReluMLP
 from .backends import DEFAULT_TIME_LIMIT, backend_names
 from .certificate import certify_plan
+from .increments import cached_table
 from .ladder import GuardOptions, Ladder, build_ladder
 from .polytope import PolytopeSet
 from .problem import GuardProblem
@@ -103,6 +104,9 @@ class SafetyGuard:
                 problem = problem.with_terminal(invariant.complement_boxes())
             else:                     # control invariant: every box in C: X minus C as extra obstacles
                 problem = problem.with_obstacles(invariant.complement_boxes())
+            if not polytope:          # the set's witnesses are certified with the boxes its search used
+                problem = problem.with_increments(cached_table(model, state_box, control_box, problem.eps_u,
+                                                               invariant.controls))
         self.problem = problem
         o = self.options
         one = None

@@ -11,6 +11,10 @@ Each layer is ``model.interval_affine(outward=True)`` written for columns -- the
 error bound gamma_{n+2} (|W| max(|lo|, |hi|) + |b|) and the same ulp steps -- so the boxes are enclosures of the
 exact real image, as the certificate's are (on the nets tried, bit for bit the certificate's boxes).
 
+A net that passes the state through (``increments``: x+ = x_P + h(x_R, u), the car's) takes its boxes from its
+increment table instead, where that table is tighter than intervals on the net: the certificate intersects the same
+table's boxes in at the same grid controls, so the two still agree.
+
 Periodic state dimensions (a heading): a box is kept with its lower end in [x_lo, x_hi) and may run past x_hi
 (it wraps).  A box across the seam is propagated as its two parts inside [x_lo, x_hi] -- where the net is
 defined and eps_x holds -- and the images are joined with the wrapped part's periodic outputs shifted by one
@@ -23,6 +27,7 @@ import numpy as np
 
 from ..boxes import Box
 from ..model import ReluMLP, _gamma
+from .increments import cached_table
 
 __all__ = ["Images"]
 
@@ -55,6 +60,7 @@ class Images:
                                  _gamma(2 * W.shape[1] + 2) * (1.0 + 4 * _U)))
         self._W0u = model.layers[0][0][:, self.n_x:]
         self.u_grid = None
+        self.model, self.table = model, None
 
     def use_grid(self, u_grid: np.ndarray) -> None:
         """Precompute the control part of the first layer for every grid control (rows of ``u_grid``)."""
@@ -66,6 +72,8 @@ class Images:
         self._ulohi = np.vstack([Wp @ ulo + Wn @ uhi, Wp @ uhi + Wn @ ulo])   # (2 h, m), rounding in the bound
         self._umag = np.abs(self._W0u) @ np.maximum(np.abs(ulo), np.abs(uhi))
         self.u_grid = np.asarray(u_grid, np.float64)
+        # a net that passes the state through: boxes from its increment table (``increments``), as the certificate
+        self.table = cached_table(self.model, self.X, self.U, self.eu[:, 0], self.u_grid)
 
     # -- one step ----------------------------------------------------------------------------------
     def _net(self, lo: np.ndarray, hi: np.ndarray, ui: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -101,7 +109,13 @@ class Images:
         return o[:h], o[h:]
 
     def _plain(self, lo, hi, ui) -> tuple[np.ndarray, np.ndarray]:
-        ol, oh = self._net(lo, hi, ui)
+        if self.table is not None:
+            ol, oh = self.table.image(lo, hi, ui)
+            miss = np.flatnonzero(~np.all(np.isfinite(ol) & np.isfinite(oh), axis=0))
+            if miss.size:   # outside the table's range: the interval image
+                ol[:, miss], oh[:, miss] = self._net(lo[:, miss], hi[:, miss], ui[miss])
+        else:
+            ol, oh = self._net(lo, hi, ui)
         return np.nextafter(ol - self.ex, -np.inf), np.nextafter(oh + self.ex, np.inf)
 
     def image(self, lo: np.ndarray, hi: np.ndarray, ui: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -25,6 +25,7 @@ import numpy as np
 
 from ..boxes import Box
 from ..measurement import MeasuredSet
+from .increments import cached_table
 from .invariant_certify import Checker, stack_obstacles
 
 __all__ = ["WitnessPolicy", "PolicyStep"]
@@ -49,7 +50,9 @@ class WitnessPolicy:
         comp = C.complement_boxes()
         self.c_lo, self.c_hi = stack_obstacles(comp, state_box.dim)
         self.margin = C.separation / 200 if margin is None else float(margin)
-        self.check = Checker(model, state_box, control_box, eps_x, eps_u, (self.obs_lo, self.obs_hi), self.margin)
+        self.table = cached_table(model, state_box, control_box, self.eu, C.controls)
+        self.check = Checker(model, state_box, control_box, eps_x, eps_u, (self.obs_lo, self.obs_hi), self.margin,
+                             self.table)
         self._wide = None   # periodic dims: the certificate on X widened a period, obstacles repeated
         self.reset()
 
@@ -95,7 +98,7 @@ class WitnessPolicy:
             o_lo = np.vstack([a for a, _ in self._copies(self.obs_lo, self.obs_hi)])
             o_hi = np.vstack([b for _, b in self._copies(self.obs_lo, self.obs_hi)])
             self._wide = Checker(self.model, Box(wide_lo, wide_hi), self.U, self.ex, self.eu, (o_lo, o_hi),
-                                 self.margin)
+                                 self.margin, self.table)
         lo, hi = _normalize(np.asarray(lo, float), np.asarray(hi, float), X, per)
         first = None
         for u in np.atleast_2d(controls):
