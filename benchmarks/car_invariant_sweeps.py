@@ -4,7 +4,9 @@ The map is ``maps/car_maze.toml`` with the heading wrapped (``invariant_obstacle
 witnesses of ``--steps`` steps over 3 x 3 grid controls. It prints the cells left in C after each sweep of
 ``Recursion.run``, until the fixed point or ``--sweeps``. It is the search alone: no re-check, no file. It is meant for
 what-ifs such as ``--eps-y 0,0,0``, or a model file whose eps_x was scaled. The sets that ``rrtguard invariant``
-writes are the ones to use.
+writes are the ones to use. The car's nets pass the state through, so the boxes come from their increment table
+(``rrtguard.control.increments``), as in ``rrtguard invariant``; ``--model rrtguard/data/car_pwl.npz --cells 81,81,58``
+reaches its fixed point.
 
     python benchmarks/car_invariant_sweeps.py [--model rrtguard/data/car_8_4.npz] [--cells 54,54,39] [--steps 10]
         [--eps-y 0.1,0.1,0.012] [--hull measured|in-c] [--sweeps 80]

@@ -5,6 +5,8 @@ A 40 m square with a 4 m post, the heading wrapped; the car cannot stop (v >= 2 
 at full lock, so it must circle for ever inside C."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from invariant_rollouts import rollouts
@@ -12,6 +14,7 @@ from invariant_rollouts import rollouts
 import rrtguard.control.increments as increments
 from rrtguard.boxes import Box
 from rrtguard.control.invariant import InvariantSet
+from rrtguard.control.guard import SafetyGuard
 from rrtguard.control.invariant_image import Images
 from rrtguard.learning.car_pwl import car_pwl_net
 from rrtguard.systems import CarKinematics
@@ -62,3 +65,24 @@ def test_the_theorem_on_the_true_car(C, mode):
     out = rollouts(C, NET, X, U, EPS_X, EPS_U, EPS_Y, [POST], rng, 6, 300, mode=mode, truth=truth, wrap=wrap)
     assert out["none"] == 0 and out["unsafe"] == 0 and out["outside_box"] == 0 and out["late"] == 0, out
     assert out["steps"] == 6 * 300 and out["witness"] > 0
+
+
+def test_a_guard_that_does_not_wrap_refuses_a_set_that_does(C):
+    """Online the guard's boxes do not wrap the heading, so a witness across the seam would not certify there: the
+    guard says so when it is built, instead of a run stuck at theta = pi."""
+    with pytest.raises(ValueError, match="wraps state dims"):
+        SafetyGuard(NET, X, U, EPS_X, EPS_U, [POST], invariant=C)
+
+
+def test_plan_and_track_refuses_a_wrapping_set_before_planning(C, tmp_path, capsys):
+    """A map whose [guard] invariant wraps the heading: exit 2, one line naming the file and field, nothing written."""
+    from rrtguard.cli import main
+
+    C.save(tmp_path / "C.npz")
+    text = (Path(__file__).resolve().parents[1] / "maps" / "car_maze_wrapped.toml").read_text()
+    (tmp_path / "map.toml").write_text(text + '\n[guard]\ninvariant = "C.npz"\n')
+    out = tmp_path / "run"
+    assert main(["plan-and-track", str(tmp_path / "map.toml"), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "C.npz: [guard] invariant: the set wraps state dims [2]" in err[0]
+    assert not out.exists()

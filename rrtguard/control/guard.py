@@ -94,6 +94,12 @@ class SafetyGuard:
                                  f"{type(invariant).__name__}")
             invariant.check_matches("SafetyGuard: invariant", model, state_box, control_box, problem.eps_x,
                                     problem.eps_u, obstacles=list(problem.obstacles))
+            if not polytope and invariant.periodic:   # an honest refusal, not a run stuck at the seam
+                raise ValueError(f"SafetyGuard: invariant: the set wraps state dims {list(invariant.periodic)} "
+                                 f"([bounds] periodic), but this guard's boxes do not wrap (X's faces there are walls), "
+                                 f"so its witnesses across the seam would not certify; use the set through "
+                                 f"rrtguard.control.invariant_policy.WitnessPolicy, or compute it without periodic "
+                                 f"dims")
             if not problem.solver_margin < invariant.separation:
                 raise ValueError(f"SafetyGuard: invariant: the set's witnesses keep separation "
                                  f"{invariant.separation:g}, not more than this guard's solver margin "
