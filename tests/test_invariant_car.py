@@ -13,8 +13,8 @@ from invariant_rollouts import rollouts
 
 import rrtguard.control.increments as increments
 from rrtguard.boxes import Box
-from rrtguard.control.invariant import InvariantSet
 from rrtguard.control.guard import SafetyGuard
+from rrtguard.control.invariant import InvariantSet
 from rrtguard.control.invariant_image import Images
 from rrtguard.learning.car_pwl import car_pwl_net
 from rrtguard.systems import CarKinematics

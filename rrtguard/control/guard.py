@@ -88,31 +88,7 @@ class SafetyGuard:
                                      u_weights=u_weights, margin=margin, cert_margin=cert_margin)
         self.invariant = invariant
         if invariant is not None:
-            polytope = isinstance(invariant, PolytopeSet)
-            if not (polytope or hasattr(invariant, "complement_boxes")):
-                raise ValueError(f"SafetyGuard: invariant must be an InvariantSet or a PolytopeSet, got "
-                                 f"{type(invariant).__name__}")
-            invariant.check_matches("SafetyGuard: invariant", model, state_box, control_box, problem.eps_x,
-                                    problem.eps_u, obstacles=list(problem.obstacles))
-            if not polytope and invariant.periodic:   # an honest refusal, not a run stuck at the seam
-                raise ValueError(f"SafetyGuard: invariant: the set wraps state dims {list(invariant.periodic)} "
-                                 f"([bounds] periodic), but this guard's boxes do not wrap (X's faces there are walls), "
-                                 f"so its witnesses across the seam would not certify; use the set through "
-                                 f"rrtguard.control.invariant_policy.WitnessPolicy, or compute it without periodic "
-                                 f"dims")
-            if not problem.solver_margin < invariant.separation:
-                raise ValueError(f"SafetyGuard: invariant: the set's witnesses keep separation "
-                                 f"{invariant.separation:g}, not more than this guard's solver margin "
-                                 f"{problem.solver_margin:g}")
-            if polytope:              # every certified box in P: P's faces join the problem
-                problem = problem.with_faces(invariant.H, invariant.h)
-            elif invariant.steps > 1:   # returns within k steps: C binds a plan's last box (the k-step theorem)
-                problem = problem.with_terminal(invariant.complement_boxes())
-            else:                     # control invariant: every box in C: X minus C as extra obstacles
-                problem = problem.with_obstacles(invariant.complement_boxes())
-            if not polytope:          # the set's witnesses are certified with the boxes its search used
-                problem = problem.with_increments(cached_table(model, state_box, control_box, problem.eps_u,
-                                                               invariant.controls))
+            problem = _with_invariant(problem, invariant)
         self.problem = problem
         o = self.options
         one = None
@@ -303,3 +279,31 @@ class SafetyGuard:
     def __repr__(self) -> str:
         return (f"SafetyGuard({self.model}, horizon {self.horizon}, {len(self.problem.obstacles)} obstacles, "
                 f"rungs {[t.name for t in self.ladder.tiers]})")
+
+
+def _with_invariant(problem: GuardProblem, invariant) -> GuardProblem:
+    """``problem`` with the set: P's faces, or X minus C as terminal boxes (k steps) or obstacles (one step), and the
+    set's increment table; a set that does not fit this guard is a ValueError naming it."""
+    polytope = isinstance(invariant, PolytopeSet)
+    if not (polytope or hasattr(invariant, "complement_boxes")):
+        raise ValueError(f"SafetyGuard: invariant must be an InvariantSet or a PolytopeSet, got "
+                         f"{type(invariant).__name__}")
+    invariant.check_matches("SafetyGuard: invariant", problem.model, problem.state_box, problem.control_box,
+                            problem.eps_x, problem.eps_u, obstacles=list(problem.obstacles))
+    if not polytope and invariant.periodic:   # an honest refusal, not a run stuck at the seam
+        raise ValueError(f"SafetyGuard: invariant: the set wraps state dims {list(invariant.periodic)} "
+                         f"([bounds] periodic), but this guard's boxes do not wrap (X's faces there are walls), so "
+                         f"its witnesses across the seam would not certify; use the set through "
+                         f"rrtguard.control.invariant_policy.WitnessPolicy, or compute it without periodic dims")
+    if not problem.solver_margin < invariant.separation:
+        raise ValueError(f"SafetyGuard: invariant: the set's witnesses keep separation {invariant.separation:g}, "
+                         f"not more than this guard's solver margin {problem.solver_margin:g}")
+    if polytope:                # every certified box in P: P's faces join the problem
+        return problem.with_faces(invariant.H, invariant.h)
+    if invariant.steps > 1:     # returns within k steps: C binds a plan's last box (the k-step theorem)
+        problem = problem.with_terminal(invariant.complement_boxes())
+    else:                       # control invariant: every box in C: X minus C as extra obstacles
+        problem = problem.with_obstacles(invariant.complement_boxes())
+    # the set's witnesses are certified with the boxes its search used
+    return problem.with_increments(cached_table(problem.model, problem.state_box, problem.control_box, problem.eps_u,
+                                                invariant.controls))
