@@ -12,7 +12,7 @@ paper's pre-bounds, Sec. 3.2, which also size the default margin).  Plain numpy.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -164,12 +164,10 @@ class GuardProblem:
                                   margin=self.solver_margin, cert_margin=self.cert_margin, terminal=self.terminal,
                                   faces=(H, h), increments=self.increments, where=where)
 
-    def with_increments(self, table, where: str = "SafetyGuard") -> GuardProblem:
-        """The same problem with an ``IncrementTable`` (or None) the certificate uses at its controls."""
-        return GuardProblem.build(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u,
-                                  self.obstacles, weights=self.weights, u_weights=self.u_weights,
-                                  margin=self.solver_margin, cert_margin=self.cert_margin, terminal=self.terminal,
-                                  faces=self.faces, increments=table, where=where)
+    def with_increments(self, table) -> GuardProblem:
+        """The same problem with an ``IncrementTable`` (or None) the certificate uses at its controls (nothing derived
+        depends on it, so nothing is rebuilt)."""
+        return replace(self, increments=table)
 
     def with_u_weights(self, u_weights, where: str = "SafetyGuard") -> GuardProblem:
         return GuardProblem.build(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u,
