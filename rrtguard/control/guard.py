@@ -290,11 +290,8 @@ def _with_invariant(problem: GuardProblem, invariant) -> GuardProblem:
                          f"{type(invariant).__name__}")
     invariant.check_matches("SafetyGuard: invariant", problem.model, problem.state_box, problem.control_box,
                             problem.eps_x, problem.eps_u, obstacles=list(problem.obstacles))
-    if not polytope and invariant.periodic:   # an honest refusal, not a run stuck at the seam
-        raise ValueError(f"SafetyGuard: invariant: the set wraps state dims {list(invariant.periodic)} "
-                         f"([bounds] periodic), but this guard's boxes do not wrap (X's faces there are walls), so "
-                         f"its witnesses across the seam would not certify; use the set through "
-                         f"rrtguard.control.invariant_policy.WitnessPolicy, or compute it without periodic dims")
+    if not polytope:   # an honest refusal, not a run stuck at the seam
+        invariant.refuse_wrap("SafetyGuard: invariant")
     if not problem.solver_margin < invariant.separation:
         raise ValueError(f"SafetyGuard: invariant: the set's witnesses keep separation {invariant.separation:g}, "
                          f"not more than this guard's solver margin {problem.solver_margin:g}")
