@@ -10,6 +10,7 @@ and the rigorous bound (``bound_eps_x``), beside the shipped net's.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 import numpy as np
@@ -30,9 +31,17 @@ def main() -> None:
     a = ap.parse_args()
     car = CarKinematics()
     t = time.time()
-    net = car_pwl_net(car, a.h_angle, a.h_delta, a.h_square)
+    try:
+        parts = a.grid.split(",")
+        if len(parts) != 3 or not all(p.strip().isdigit() and int(p) >= 1 for p in parts):
+            raise ValueError(f"--grid must be three positive integers, got {a.grid!r}")
+        grid = tuple(int(p) for p in parts)
+        net = car_pwl_net(car, a.h_angle, a.h_delta, a.h_square)
+    except ValueError as exc:   # one line, exit 2, nothing written
+        print(f"build_car_pwl: {exc}", file=sys.stderr)
+        sys.exit(2)
     emp = empirical_error(net, car, 1_000_000, np.random.default_rng(0))
-    eps, info = bound_eps_x(net, car, grid=tuple(int(g) for g in a.grid.split(",")), max_depth=1, progress=True)
+    eps, info = bound_eps_x(net, car, grid=grid, max_depth=1, progress=True)
     net.save(a.out, eps_x=eps, eps_x_empirical_test=emp)
     fmt = lambda e: f"[{e[0]:.4f} m, {e[1]:.4f} m, {e[2]:.5f} rad]"   # noqa: E731
     print(f"wrote {a.out} ({net.name}) in {time.time() - t:.0f} s")
