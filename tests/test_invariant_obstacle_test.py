@@ -7,8 +7,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rrtguard.boxes import Box
-from rrtguard.control.invariant_image import Images, _copies
+from rrtguard.control.invariant_image import Images
 from rrtguard.model import ReluMLP
+from rrtguard.periodic import copies as _copies
 
 
 def _all_pairs(lo, hi, obs_lo, obs_hi, periodic, period, s):

@@ -27,6 +27,7 @@ import numpy as np
 
 from ..boxes import Box
 from ..model import ReluMLP, _gamma
+from ..periodic import normalize, seam_parts, shift_out, stack_copies
 from .increments import cached_table
 
 __all__ = ["Images"]
@@ -125,55 +126,20 @@ class Images:
             return self._plain(lo, hi, ui)
         lo, hi = self.normalize(lo, hi)
         n = lo.shape[1]
-        parts = [(lo, hi, np.arange(n), np.zeros((self.n_x, n)))]   # (lo, hi, rows, shift of the outputs)
-        for d in self.periodic:   # cut at the seam: the parts inside [x_lo, x_hi], each with its period shift
-            x0, x1, P = self.X.lower[d], self.X.upper[d], self.period[d]
-            new = []
-            for plo, phi, rows, shift in parts:
-                main_lo, main_hi = plo.copy(), phi.copy()
-                main_lo[d], main_hi[d] = np.maximum(plo[d], x0), np.minimum(phi[d], x1)
-                new.append((main_lo, main_hi, rows, shift))
-                for side, sel in ((1.0, phi[d] > x1), (-1.0, plo[d] < x0)):   # past x_hi / (rounding) below x_lo
-                    if not sel.any():
-                        continue
-                    w_lo, w_hi, sh = plo[:, sel].copy(), phi[:, sel].copy(), shift[:, sel].copy()
-                    if side > 0:
-                        w_lo[d], w_hi[d] = x0, np.minimum(x1, np.nextafter(phi[d, sel] - P, np.inf))
-                    else:
-                        w_lo[d], w_hi[d] = np.maximum(x0, np.nextafter(plo[d, sel] + P, -np.inf)), x1
-                    sh[d] += side * P
-                    new.append((w_lo, w_hi, rows[sel], sh))
-            parts = new
         out_lo = np.full((self.n_x, n), np.inf)
         out_hi = np.full((self.n_x, n), -np.inf)
-        for plo, phi, rows, shift in parts:
-            ol, oh = self._plain(plo, phi, ui[rows])
-            moved = shift != 0
-            ol = np.where(moved, np.nextafter(ol + shift, -np.inf), ol)
-            oh = np.where(moved, np.nextafter(oh + shift, np.inf), oh)
+        for plo, phi, rows, shift in seam_parts(lo, hi, self.X, self.periodic):
+            ol, oh = shift_out(*self._plain(plo, phi, ui[rows]), shift)
             out_lo[:, rows] = np.minimum(out_lo[:, rows], ol)   # rows are distinct within a part
             out_hi[:, rows] = np.maximum(out_hi[:, rows], oh)
         return self.normalize(out_lo, out_hi)
 
     def normalize(self, lo, hi) -> tuple[np.ndarray, np.ndarray]:
-        """Periodic dims: the box moved by whole periods (rounded outward) so that its lower end lies in
-        [x_lo, x_hi) -- up to rounding, which ``image`` handles as one more wrapped part; a box as wide as a period
-        becomes [x_lo, x_hi] (the whole circle)."""
+        """Periodic dims: ``periodic.normalize`` (the lower end in [x_lo, x_hi), a box as wide as the period the
+        whole circle)."""
         if not self.periodic:
             return lo, hi
-        lo, hi = lo.copy(), hi.copy()
-        for d in self.periodic:
-            P, x0 = self.period[d], self.X.lower[d]
-            full = ~(hi[d] - lo[d] < P)
-            k = np.floor((lo[d] - x0) / P)
-            k = np.where(np.isfinite(k), k, 0.0)
-            k = np.where(lo[d] - k * P >= x0 + P, k + 1, k)
-            moved = k != 0
-            lo[d] = np.where(moved, np.nextafter(lo[d] - k * P, -np.inf), lo[d])
-            hi[d] = np.where(moved, np.nextafter(hi[d] - k * P, np.inf), hi[d])
-            lo[d] = np.where(full, x0, lo[d])
-            hi[d] = np.where(full, self.X.upper[d], hi[d])
-        return lo, hi
+        return normalize(lo, hi, self.X, self.periodic)
 
     # -- tests of a box -----------------------------------------------------------------------------
     def safe(self, lo, hi, obs_lo, obs_hi, s: float, near=None) -> np.ndarray:
@@ -223,12 +189,13 @@ class Images:
         return clear
 
     def _obstacle_copies(self, obs_lo, obs_hi) -> tuple[np.ndarray, np.ndarray]:
-        """(K, n) each: every obstacle and its copies one period either way (``_copies``), cached per obstacle set."""
+        """(K, n) each: every obstacle and its copies one period either way (``periodic.copies``), cached per
+        obstacle set."""
         key = (np.shape(obs_lo), np.asarray(obs_lo, np.float64).tobytes(), np.asarray(obs_hi, np.float64).tobytes())
         if getattr(self, "_copies_key", None) != key:
-            pairs = list(_copies(obs_lo, obs_hi, self.periodic, self.period))
-            self._copies_val = (np.array([a for a, _ in pairs], np.float64).reshape(-1, self.n_x),
-                                np.array([b for _, b in pairs], np.float64).reshape(-1, self.n_x))
+            self._copies_val = stack_copies(np.asarray(obs_lo, np.float64).reshape(-1, self.n_x),
+                                            np.asarray(obs_hi, np.float64).reshape(-1, self.n_x), self.periodic,
+                                            self.period)
             self._copies_key = key
         return self._copies_val
 
@@ -246,18 +213,3 @@ def _z_order(points: np.ndarray, X: Box, bits: int = 6) -> np.ndarray:
             key |= ((q[d] >> b) & 1) << (b * n + d)
     return key
 
-
-def _copies(obs_lo, obs_hi, periodic, period):
-    """Every obstacle, and in periodic dims its copies one period below and above."""
-    for o_lo, o_hi in zip(obs_lo, obs_hi, strict=True):
-        shifts = [np.zeros_like(o_lo)]
-        for d in periodic:
-            more = []
-            for s in shifts:
-                for k in (-1.0, 1.0):
-                    t = s.copy()
-                    t[d] += k * period[d]
-                    more.append(t)
-            shifts += more
-        for s in shifts:
-            yield o_lo + s, o_hi + s
