@@ -14,14 +14,28 @@ prior: ``missed_prior``, a model breach).  An empty set means an assumption fail
 bound eps_x / eps_u / eps_y was violated since the prior was certified); nothing is certified from it and
 nothing falls back silently to the measurement alone: the guard reports status "infeasible" (``solve`` /
 ``filter``) or "uncertified" (``recertify``) with that reason.  Plain numpy.
+
+Periodic dims (``periodic``, a heading; ``rrtguard.periodic``): there X's range is one period, not a wall, so the
+measured box is not cut by it; the prior is intersected in through its copy nearest the measured box, and the
+set is normalized (its lower end in [x_lo, x_hi), possibly running past x_hi).
 """
 from __future__ import annotations
 
 import numpy as np
 
 from .boxes import Box, as_vector
+from .periodic import normalize
 
 __all__ = ["MeasuredSet"]
+
+
+class _Bounds:
+    """A prior's copy (possibly unbounded in a periodic dim), as the intersection below reads it."""
+
+    __slots__ = ("lower", "upper")
+
+    def __init__(self, lower, upper):
+        self.lower, self.upper = lower, upper
 
 
 class MeasuredSet:
@@ -30,9 +44,10 @@ class MeasuredSet:
     Bad input (wrong length, NaN, negative eps_y, a prior that is not a Box of X's dimension) raises a
     ValueError starting with ``where``."""
 
-    __slots__ = ("y", "eps_y", "state_box", "prior", "lower", "upper", "reason", "missed_prior")
+    __slots__ = ("y", "eps_y", "state_box", "prior", "lower", "upper", "reason", "missed_prior", "periodic")
 
-    def __init__(self, y, eps_y, state_box: Box, prior: Box | None = None, where: str = "measurement"):
+    def __init__(self, y, eps_y, state_box: Box, prior: Box | None = None, where: str = "measurement",
+                 periodic=()):
         n = state_box.dim
         self.y = as_vector(y, f"{where}: y (measurement)", n)
         self.eps_y = as_vector(eps_y, f"{where}: eps_y", n, nonneg=True)
@@ -41,9 +56,25 @@ class MeasuredSet:
                              f"got {type(prior).__name__}")
         if prior is not None and prior.dim != n:
             raise ValueError(f"{where}: prior has {prior.dim} dimensions, the state has {n}")
-        self.state_box, self.prior = state_box, prior
-        lo = np.maximum(state_box.lower, np.nextafter(self.y - self.eps_y, -np.inf))
-        hi = np.minimum(state_box.upper, np.nextafter(self.y + self.eps_y, np.inf))
+        self.state_box, self.prior, self.periodic = state_box, prior, tuple(periodic)
+        X, per = state_box, self.periodic
+        lo, hi = np.nextafter(self.y - self.eps_y, -np.inf), np.nextafter(self.y + self.eps_y, np.inf)
+        wall = np.array([d not in per for d in range(n)], bool)
+        lo, hi = np.where(wall, np.maximum(X.lower, lo), lo), np.where(wall, np.minimum(X.upper, hi), hi)
+        if per:
+            lo, hi = normalize(lo, hi, X, per)
+            if prior is not None:
+                p_lo, p_hi = prior.lower.copy(), prior.upper.copy()
+                for d in per:
+                    P = X.width[d]
+                    if (hi[d] - lo[d]) + (p_hi[d] - p_lo[d]) >= P:   # two copies could meet it: no cut (sound)
+                        p_lo[d], p_hi[d] = -np.inf, np.inf
+                        continue
+                    # narrower together than a period: only the copy nearest the measured box can meet it
+                    k = np.round(((lo[d] + hi[d]) - (p_lo[d] + p_hi[d])) / 2 / P)
+                    if k:
+                        p_lo[d], p_hi[d] = np.nextafter(p_lo[d] + k * P, -np.inf), np.nextafter(p_hi[d] + k * P, np.inf)
+                prior = _Bounds(p_lo, p_hi)
         self.reason, self.missed_prior = "", False
         if np.any(lo > hi):
             j = int(np.argmax(lo > hi))
@@ -56,6 +87,8 @@ class MeasuredSet:
                 self.missed_prior = True   # a model breach: the prior was certified to hold this state
                 self.reason = (f"the measured box misses the prior box in dimension {j} (a bound eps_x, eps_u or "
                                f"eps_y was violated since the prior was certified)")
+            elif per:
+                lo, hi = normalize(lo, hi, X, per)
         self.lower, self.upper = (None, None) if self.reason else (lo, hi)
 
     @property

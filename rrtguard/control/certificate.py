@@ -46,6 +46,7 @@ import numpy as np
 
 from ..boxes import Box, as_vector, polytope_slack
 from ..measurement import MeasuredSet
+from ..periodic import normalize, seam_parts, shift_out
 from ..symbolic import symbolic_boxes
 from .problem import GuardProblem
 
@@ -151,7 +152,11 @@ def certify_chain(problem: GuardProblem, lo_x, hi_x, controls, symbolic: bool = 
     an enclosure.  It can only shrink every box, so a plan the interval chain certifies still passes; it is
     computed only for a plan the interval chain rejects, so every plan that chain passes keeps its boxes
     (and the objective measured on them) bit for bit, at no extra cost.  ``symbolic=False``: the interval
-    chain alone."""
+    chain alone.
+
+    Periodic dims (``problem.periodic``, a heading): ``_periodic_chain``, the interval chain alone."""
+    if problem.periodic:
+        return _periodic_chain(problem, lo_x, hi_x, controls, margin)
     certs = _chain(problem, lo_x, hi_x, controls, margin, None)
     if symbolic and len(controls) > 1 and not certs[-1].ok:
         U = problem.control_box
@@ -172,6 +177,31 @@ def _chain(problem, lo_x, hi_x, controls, margin, within) -> list:
         certs.append(certify_box(problem, b.lower, b.upper, u, margin, w))
     if problem.terminal and len(certs) == len(controls) and certs[-1].ok:
         certs[-1] = _terminal(problem, certs[-1], problem.cert_margin if margin is None else margin)
+    return certs
+
+
+def _periodic_chain(problem, lo_x, hi_x, controls, margin) -> list:
+    """The chain with periodic dims (``rrtguard.periodic``): each box, normalized, is cut at the seam into parts
+    inside X's range (where the net is defined and eps_x holds); each part is certified by ``certify_box`` on
+    ``problem.wide`` (X widened a period in those dims, obstacles repeated a period either way), and the next box is
+    the hull of the parts' boxes with the wrapped part's shifted back, normalized.  It holds every next state
+    modulo the period, since the true system is periodic there.  The last box of a plan is checked against the
+    terminal boxes and their copies.  Stops at the first failing part."""
+    X, per, wide = problem.state_box, problem.periodic, problem.wide
+    lo, hi = normalize(lo_x, hi_x, X, per)
+    certs = []
+    for u in controls:
+        out_lo, out_hi, sep = np.full(X.dim, np.inf), np.full(X.dim, -np.inf), np.inf
+        for p_lo, p_hi, _, shift in seam_parts(lo[:, None], hi[:, None], X, per):
+            cert = certify_box(wide, p_lo[:, 0], p_hi[:, 0], u, margin)
+            if not cert.ok:
+                return certs + [cert]
+            a, b = shift_out(cert.box.lower, cert.box.upper, shift[:, 0])
+            out_lo, out_hi, sep = np.minimum(out_lo, a), np.maximum(out_hi, b), min(sep, cert.min_separation)
+        lo, hi = normalize(out_lo, out_hi, X, per)
+        certs.append(Certificate(True, Box(lo, hi), "", sep))
+    if problem.terminal and certs:
+        certs[-1] = _terminal(wide, certs[-1], problem.cert_margin if margin is None else margin)
     return certs
 
 

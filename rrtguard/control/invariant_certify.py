@@ -18,17 +18,19 @@ __all__ = ["Checker", "solver_margin", "stack_obstacles"]
 class Checker:
     """``certify_box`` / ``certify_chain`` on fixed inputs: the model, X, U, eps_x, eps_u, the obstacles (boxes, or
     stacked (lo, hi) arrays) and the separation the certificate demands (``margin``); ``increments``: a set's
-    ``IncrementTable`` (or None), which the certificate uses at the set's controls."""
+    ``IncrementTable`` (or None), which the certificate uses at the set's controls; ``terminal``: boxes a chain's
+    last box must miss (X minus C); ``periodic``: the state dims that wrap (the certificate's periodic chain)."""
 
     def __init__(self, model, state_box: Box, control_box: Box, eps_x, eps_u, obstacles, margin: float,
-                 increments=None):
+                 increments=None, terminal=(), periodic=()):
         if isinstance(obstacles, tuple) and len(obstacles) == 2 and isinstance(obstacles[0], np.ndarray):
             boxes = [Box(a, b) for a, b in zip(*obstacles, strict=True)]
         else:
             boxes = list(obstacles)
         self.margin = float(margin)
         self.problem = GuardProblem.build(model, state_box, control_box, eps_x, eps_u, boxes, margin=0.0,
-                                          cert_margin=self.margin, increments=increments, where="InvariantSet")
+                                          cert_margin=self.margin, increments=increments, terminal=terminal,
+                                          periodic=periodic, where="InvariantSet")
 
     def box(self, lo, hi, u):
         """The certificate of the next box from the state box [lo, hi] at control u."""

@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 
 from ..boxes import Box, as_vector, check_eps_x
 from ..model import ReluMLP
+from ..periodic import stack_copies, widened
 from .obstacles import ObstacleIndex
 
 __all__ = ["GuardProblem", "check_model_inputs", "stack_obstacles", "TOL"]
@@ -93,6 +95,22 @@ class GuardProblem:
     # certified boxes of a pass-through net at a set's grid controls (``increments.IncrementTable``): the
     # certificate intersects them in for those controls
     increments: object | None = None
+    # state dims that wrap (a heading; ``rrtguard.periodic``): the certificate then cuts a box at the seam and checks
+    # its parts against ``wide`` (the tiers still solve inside X as it is, which never crosses the seam)
+    periodic: tuple = ()
+
+    @cached_property
+    def wide(self) -> GuardProblem:
+        """The certificate's problem for the parts of a periodic box: X widened a period either way in the periodic
+        dims, the obstacles and terminal boxes repeated a period either way, the same margins and table."""
+        X, per = self.state_box, self.periodic
+        o_lo, o_hi = stack_copies(self.obs_lo, self.obs_hi, per, X.width)
+        t_lo, t_hi = stack_copies(self.term_lo, self.term_hi, per, X.width)
+        return GuardProblem.build(self.model, widened(X, per), self.control_box, self.eps_x, self.eps_u,
+                                  [Box(a, b) for a, b in zip(o_lo, o_hi, strict=True)], weights=self.weights,
+                                  u_weights=self.u_weights, margin=self.solver_margin, cert_margin=self.cert_margin,
+                                  terminal=[Box(a, b) for a, b in zip(t_lo, t_hi, strict=True)],
+                                  increments=self.increments, where="SafetyGuard: periodic")
 
     @property
     def n_x(self) -> int:
@@ -105,7 +123,7 @@ class GuardProblem:
     @classmethod
     def build(cls, model: ReluMLP, state_box: Box, control_box: Box, eps_x, eps_u, obstacles=(), *, weights=None,
               u_weights=None, margin: float | None = None, cert_margin: float | None = None,
-              terminal=(), faces=None, increments=None, where: str = "SafetyGuard") -> GuardProblem:
+              terminal=(), faces=None, increments=None, periodic=(), where: str = "SafetyGuard") -> GuardProblem:
         """Validate the inputs (a ValueError starting with ``where`` names the argument) and derive the rest."""
         ex, eu = check_model_inputs(model, state_box, control_box, eps_x, eps_u, where)
         check_eps_x(ex, state_box, f"{where}: eps_x")
@@ -140,14 +158,15 @@ class GuardProblem:
                    index=ObstacleIndex(obs_lo, obs_hi), grown_index=ObstacleIndex(og_lo, og_hi), global_pre=glob.pre,
                    terminal=terminal, term_lo=t_lo, term_hi=t_hi, tg_lo=t_lo - m_s, tg_hi=t_hi + m_s,
                    term_index=ObstacleIndex(t_lo, t_hi), term_grown_index=ObstacleIndex(t_lo - m_s, t_hi + m_s),
-                   faces=faces, increments=increments)
+                   faces=faces, increments=increments, periodic=_periodic_dims(periodic, n_x, where))
 
     def with_obstacles(self, extra, where: str = "SafetyGuard") -> GuardProblem:
         """The same problem (same margins) with more obstacles (an invariant set's complement)."""
         return GuardProblem.build(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u,
                                   self.obstacles + tuple(extra), weights=self.weights, u_weights=self.u_weights,
                                   margin=self.solver_margin, cert_margin=self.cert_margin, terminal=self.terminal,
-                                  faces=self.faces, increments=self.increments, where=where)
+                                  faces=self.faces, increments=self.increments, periodic=self.periodic,
+                                  where=where)
 
     def with_terminal(self, boxes, where: str = "SafetyGuard") -> GuardProblem:
         """The same problem with boxes only a plan's last box must miss (X minus a k-step set C)."""
@@ -155,25 +174,31 @@ class GuardProblem:
                                   self.obstacles, weights=self.weights, u_weights=self.u_weights,
                                   margin=self.solver_margin, cert_margin=self.cert_margin,
                                   terminal=self.terminal + tuple(boxes), faces=self.faces, increments=self.increments,
-                                  where=where)
+                                  periodic=self.periodic, where=where)
 
     def with_faces(self, H, h, where: str = "SafetyGuard") -> GuardProblem:
         """The same problem with a safe polytope {x : H x <= h} every certified box must lie in."""
         return GuardProblem.build(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u,
                                   self.obstacles, weights=self.weights, u_weights=self.u_weights,
                                   margin=self.solver_margin, cert_margin=self.cert_margin, terminal=self.terminal,
-                                  faces=(H, h), increments=self.increments, where=where)
+                                  faces=(H, h), increments=self.increments, periodic=self.periodic,
+                                  where=where)
 
     def with_increments(self, table) -> GuardProblem:
         """The same problem with an ``IncrementTable`` (or None) the certificate uses at its controls (nothing derived
-        depends on it, so nothing is rebuilt)."""
+        depends on it but ``wide``, which is built anew on first use)."""
         return replace(self, increments=table)
+
+    def with_periodic(self, dims) -> GuardProblem:
+        """The same problem with these state dims wrapping (``periodic``; X's range there is one period)."""
+        return replace(self, periodic=_periodic_dims(dims, self.n_x, "SafetyGuard"))
 
     def with_u_weights(self, u_weights, where: str = "SafetyGuard") -> GuardProblem:
         return GuardProblem.build(self.model, self.state_box, self.control_box, self.eps_x, self.eps_u,
                                   self.obstacles, weights=self.weights, u_weights=u_weights,
                                   margin=self.solver_margin, cert_margin=self.cert_margin, terminal=self.terminal,
-                                  faces=self.faces, increments=self.increments, where=where)
+                                  faces=self.faces, increments=self.increments, periodic=self.periodic,
+                                  where=where)
 
     def control_input(self, u) -> tuple[np.ndarray, np.ndarray]:
         """[max(U_lo, u - eps_u), min(U_hi, u + eps_u)] (eq. mip_input_u) for controls u (..., n_u), in plain
@@ -192,6 +217,17 @@ class GuardProblem:
             return self.tg_lo, self.tg_hi
         i = self.term_grown_index.near(r_lo, r_hi)
         return self.tg_lo[i], self.tg_hi[i]
+
+
+def _periodic_dims(dims, n_x: int, where: str) -> tuple:
+    """Distinct state dims in 0..n_x - 1, sorted (a ValueError starting with ``where`` otherwise)."""
+    try:
+        out = tuple(sorted(int(d) for d in dims))
+    except (TypeError, ValueError):
+        out = None
+    if out is None or any(not 0 <= d < n_x for d in out) or len(set(out)) != len(out):
+        raise ValueError(f"{where}: periodic: expected distinct state dimensions in 0..{n_x - 1}, got {dims!r}")
+    return out
 
 
 def _default_margin(model: ReluMLP, zlo, zhi, pre) -> float:
