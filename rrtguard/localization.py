@@ -74,7 +74,7 @@ class BeaconLocalizer:
       hull of P_xy to b_k (extreme at hull vertices when b_k is outside the hull; beacons inside it or arcs
       of width >= pi are skipped: they give no safe information).
     P_xy = intersection of the annuli (and of the prior box's (x, y) part when given); P_theta = the
-    intersection of the arcs, unwrapped onto the real interval ``theta_range`` (X's heading range) and the
+    intersection of the arcs, unwrapped onto the real interval ``theta_range`` (X's heading range), or onto the
     prior's heading range when given (hull of the pieces, so it stays an interval).
     """
 
@@ -217,9 +217,9 @@ class BeaconLocalizer:
                 if nlo > nhi:
                     raise RuntimeError("localization: the bearings are inconsistent (empty heading set)")
                 centre, half = 0.5 * (nlo + nhi), 0.5 * (nhi - nlo)
-        t_lo, t_hi = self.theta_range
-        if prior is not None:
-            t_lo, t_hi = max(t_lo, float(prior.lower[2])), min(t_hi, float(prior.upper[2]))
+        # the prior's heading range when given (a box certified to hold the state: inside X's range, or past its
+        # seam when the guard wraps the heading), else X's
+        t_lo, t_hi = self.theta_range if prior is None else (float(prior.lower[2]), float(prior.upper[2]))
         if centre is not None:
             # real representatives arc + 2 pi k that meet [t_lo, t_hi]; hull of the pieces
             k0 = int(np.floor((t_lo - (centre + half)) / (2 * np.pi)))

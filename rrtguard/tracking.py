@@ -21,6 +21,7 @@ import numpy as np
 
 from .boxes import Box
 from .measurement import MeasuredSet
+from .periodic import contains_mod, wrap_point
 from .systems.base import DynamicsError, Platform, draw_disturbance
 
 __all__ = ["RunStatus", "StepRecord", "TrackResult", "track", "polyline_distance"]
@@ -151,7 +152,7 @@ def _guarded_control(platform: Platform, guard, meas, x_ref, res: TrackResult, c
     res.short_steps += int(tier.startswith("horizon-1"))
     res.witness_steps += int(tier in (WITNESS, POLYTOPE_WITNESS))
     # belt and braces: an independent re-check of exactly the control we are about to apply
-    inputs = MeasuredSet(meas.y, meas.eps_y, sc.state_box, prior, where="tracking")
+    inputs = MeasuredSet(meas.y, meas.eps_y, sc.state_box, prior, where="tracking", periodic=check.periodic)
     cert = certify_plan(check, inputs, [np.asarray(sol.u, float)])[0]
     if not cert.ok:
         return sol, (RunStatus.ERROR, f"the guard's certified control failed the loop's re-check: {cert.reason}")
@@ -224,8 +225,11 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
     rng = np.random.default_rng(seed)
     guard = guard or platform.make_guard()
     # the loop's own problem for its re-check: the platform's model, boxes, eps and obstacles, not the guard's
+    # (and the dims the guard wraps: a set's heading; the true state is then kept modulo the period)
+    per = tuple(getattr(getattr(guard, "problem", None), "periodic", ()))
     check = GuardProblem.build(platform.model, sc.state_box, sc.control_box, platform.eps_x, platform.eps_u,
-                               platform.guard_obstacles, margin=0.0, cert_margin=guard.cert_margin, where="tracking")
+                               platform.guard_obstacles, margin=0.0, cert_margin=guard.cert_margin, periodic=per,
+                               where="tracking")
     draw = (adversary.draw if adversary is not None else
             (lambda r, eps: draw_disturbance(r, eps, disturbance)))
     ref = _Reference(platform, reference, controls)
@@ -243,7 +247,8 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
         breach = None
         for _ in range(retries + 1):
             meas = platform.sensor.measure(x, rng, draw, prior=prior)
-            if prior is not None and MeasuredSet(meas.y, meas.eps_y, sc.state_box, prior, "tracking").missed_prior:
+            if prior is not None and MeasuredSet(meas.y, meas.eps_y, sc.state_box, prior, "tracking",
+                                                 per).missed_prior:
                 # the measured box misses the box certified for this state: A1 (eps_x), A2 (eps_y) or A3 (eps_u)
                 # failed, so the last certificate did not hold the truth (the model-breach monitor)
                 res.model_breaches += 1
@@ -269,12 +274,13 @@ def track(platform: Platform, reference: np.ndarray, *, seed: int = 0, disturban
         except DynamicsError as exc:  # a user's true dynamics failed: the run's error, not a traceback
             res.status, res.message = RunStatus.ERROR, f"step {k}: the true system failed: {exc}"
             break
+        x_next = wrap_point(x_next, sc.state_box, per)   # a heading the guard wraps: the same state modulo 2 pi
         tail = None if sol.controls is None else sol.controls[1:]
         box: Box = sol.box
         res.records.append(_record(k, x, meas, x_ref, u_cmd, u_applied, box, x_next, sol, res.guard_ms[-1]))
         res.steps = k + 1
         res.a2_broken_steps += int(C is not None and C.breaks_a2(meas.eps_y))
-        res.box_escapes += int(not box.contains(x_next))
+        res.box_escapes += int(not contains_mod(box, x_next, sc.state_box, per))
         res.collisions += int(truth.collides(x_next) or not sc.state_box.contains(x_next))
         res.min_clearance = min(res.min_clearance, truth.clearance(x_next))
         prior, x = box, x_next

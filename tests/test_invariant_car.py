@@ -5,8 +5,6 @@ A 40 m square with a 4 m post, the heading wrapped; the car cannot stop (v >= 2 
 at full lock, so it must circle for ever inside C."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from invariant_rollouts import rollouts
@@ -67,22 +65,52 @@ def test_the_theorem_on_the_true_car(C, mode):
     assert out["steps"] == 6 * 300 and out["witness"] > 0
 
 
-def test_a_guard_that_does_not_wrap_refuses_a_set_that_does(C):
-    """Online the guard's boxes do not wrap the heading, so a witness across the seam would not certify there: the
-    guard says so when it is built, instead of a run stuck at theta = pi."""
-    with pytest.raises(ValueError, match="wraps state dims"):
-        SafetyGuard(NET, X, U, EPS_X, EPS_U, [POST], invariant=C)
+def _guard_rollouts(C, guard, rng, n_starts, n_steps, only=None):
+    """The guard's own loop on the true car from states of C: measurements anywhere within eps_y, the last certified
+    box as prior, the last plan's tail as hint, a random nominal control; the true heading taken modulo 2 pi."""
+    c_lo, c_hi = C.cells.bounds()
+    ids = np.flatnonzero(C.alive)
+    out = {"steps": 0, "none": 0, "unsafe": 0, "outside_box": 0, "late": 0, "seam": 0}
+    for _ in range(n_starts):
+        k = ids[rng.integers(ids.size)]
+        x, prior, tail, since_c = rng.uniform(c_lo[k], c_hi[k]), None, None, 0
+        for _ in range(n_steps):
+            y = x + rng.uniform(-1, 1, 3) * EPS_Y
+            r = guard.filter(y, EPS_Y, U.clip_point(rng.uniform(U.lower, U.upper)), prior,
+                             hint=None if tail is None or not len(tail) else tail, only=only)
+            out["steps"] += 1
+            if not r.ok:
+                out["none"] += 1
+                break
+            x_old, x = x, wrap(CAR.step(x, U.clip_point(r.u + rng.uniform(-1, 1, 2) * EPS_U)))
+            out["seam"] += int(abs(x[2] - x_old[2]) > np.pi)   # the true heading went through +-pi
+            inside = x.copy()
+            if inside[2] < r.box.lower[2]:
+                inside[2] += 2 * np.pi
+            out["outside_box"] += int(not r.box.contains(inside))
+            out["unsafe"] += int(not X.contains(x) or POST.contains(x))
+            since_c = 0 if C.contains(x) else since_c + 1
+            out["late"] += int(since_c > C.steps)
+            prior, tail = r.box, r.controls[1:]
+    return out
 
 
-def test_plan_and_track_refuses_a_wrapping_set_before_planning(C, tmp_path, capsys):
-    """A map whose [guard] invariant wraps the heading: exit 2, one line naming the file and field, nothing written."""
-    from rrtguard.cli import main
+def test_the_guard_wraps_the_heading_of_a_set_that_does(C):
+    """Online, with the set's heading wrapped: the guard's measured box, its certificate and its fallbacks (the shifted
+    tail, C's witnesses) cross theta = pi, so the car circles for good; the same counts as the theorem's policy.
+    (The cheap rungs alone: they are the ones a step across the seam has; the solving rungs at the last test.)"""
+    from rrtguard.control.tiers.fallback import TAIL, WITNESS
 
-    C.save(tmp_path / "C.npz")
-    text = (Path(__file__).resolve().parents[1] / "maps" / "car_maze_wrapped.toml").read_text()
-    (tmp_path / "map.toml").write_text(text + '\n[guard]\ninvariant = "C.npz"\n')
-    out = tmp_path / "run"
-    assert main(["plan-and-track", str(tmp_path / "map.toml"), "--out", str(out), "--quiet"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "C.npz: [guard] invariant: the set wraps state dims [2]" in err[0]
-    assert not out.exists()
+    guard = SafetyGuard(NET, X, U, EPS_X, EPS_U, [POST], invariant=C)
+    assert guard.problem.periodic == (2,)
+    out = _guard_rollouts(C, guard, np.random.default_rng(5), 4, 300, only=[TAIL, WITNESS])
+    assert out["none"] == 0 and out["unsafe"] == 0 and out["outside_box"] == 0 and out["late"] == 0, out
+    assert out["seam"] >= 4, out   # the runs did cross the seam, again and again
+
+
+def test_the_full_ladder_near_the_seam(C):
+    """The solving rungs too (a deadline cuts the MILP; its candidates go through the same periodic certificate):
+    a run from a state heading west, beside the seam."""
+    guard = SafetyGuard(NET, X, U, EPS_X, EPS_U, [POST], invariant=C, deadline=0.05)
+    out = _guard_rollouts(C, guard, np.random.default_rng(6), 1, 60)
+    assert out["none"] == 0 and out["unsafe"] == 0 and out["outside_box"] == 0 and out["late"] == 0, out

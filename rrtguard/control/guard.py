@@ -55,6 +55,11 @@ class SafetyGuard:
     ValueError naming what differs); every predicted box must then lie in C (the boxes of X minus C join the
     obstacles, so the certificate checks it too), and C's witnesses are the ladder's last rung.  At horizon 1 the
     guard is then feasible from every state of C for every measurement within C's eps_y (README, "Safe for good").
+    A set with periodic dims (``InvariantSet.periodic``, the car's heading) makes the guard wrap them
+    (``GuardProblem.periodic``): the measured box wraps instead of being cut by X there (``MeasuredSet``), the
+    certificate cuts a box at the seam (``certificate``), and a step whose measured box crosses the seam runs only
+    the rungs that need no solver (the shifted tail, C's witnesses): the solving rungs keep their boxes inside X as
+    it is.  The true state is then taken modulo the period (``tracking``).
     Or a ``PolytopeSet`` P (``polytope``): every predicted box must lie in P (its faces are rows of every MILP and
     a check of the certificate), and P's linear witness at the measured centre is the last rung; the same
     guarantee from every state of P.
@@ -156,7 +161,7 @@ class SafetyGuard:
         """One step's ``Query`` for the ladder (the inputs of ``solve`` / ``filter``, validated; ValueError
         naming the argument)."""
         t0 = time.perf_counter()
-        meas = MeasuredSet(y, eps_y, self.state_box, prior, where=where)
+        meas = MeasuredSet(y, eps_y, self.state_box, prior, where=where, periodic=self.problem.periodic)
         if u_nominal is not None:
             u_nom = as_vector(u_nominal, f"{where}: u_nominal", self.n_u)
             x_refs = np.zeros((self.horizon, self.n_x))
@@ -231,7 +236,7 @@ class SafetyGuard:
     def certificates(self, y, eps_y, controls, prior: Box | None = None, symbolic: bool = True) -> list:
         """The certificates of B_1..B_k of ``controls`` (k rows) from this measurement (``certificate
         .certify_plan``; stops at the first failure); ``symbolic=False``: the interval chain alone."""
-        meas = MeasuredSet(y, eps_y, self.state_box, prior, where="guard.certificates")
+        meas = MeasuredSet(y, eps_y, self.state_box, prior, where="guard.certificates", periodic=self.problem.periodic)
         return certify_plan(self.problem, meas, self._controls(controls, "guard.certificates"), symbolic)
 
     def _controls(self, controls, where: str) -> np.ndarray:
@@ -260,7 +265,7 @@ class SafetyGuard:
         so each new box lies inside the corresponding old one, which passed): a certified continuation for
         N - 1 steps after any solved step."""
         t0 = time.perf_counter()
-        meas = MeasuredSet(y, eps_y, self.state_box, prior, where="guard.recertify")
+        meas = MeasuredSet(y, eps_y, self.state_box, prior, where="guard.recertify", periodic=self.problem.periodic)
         U = self._controls(controls, "guard.recertify")
         if meas.empty:
             return GuardResult(status=GuardStatus.UNCERTIFIED, message=f"guard.recertify: {meas.reason}",
@@ -282,16 +287,14 @@ class SafetyGuard:
 
 
 def _with_invariant(problem: GuardProblem, invariant) -> GuardProblem:
-    """``problem`` with the set: P's faces, or X minus C as terminal boxes (k steps) or obstacles (one step), and the
-    set's increment table; a set that does not fit this guard is a ValueError naming it."""
+    """``problem`` with the set: P's faces, or X minus C as terminal boxes (k steps) or obstacles (one step), the set's
+    periodic dims and its increment table; a set that does not fit this guard is a ValueError naming it."""
     polytope = isinstance(invariant, PolytopeSet)
     if not (polytope or hasattr(invariant, "complement_boxes")):
         raise ValueError(f"SafetyGuard: invariant must be an InvariantSet or a PolytopeSet, got "
                          f"{type(invariant).__name__}")
     invariant.check_matches("SafetyGuard: invariant", problem.model, problem.state_box, problem.control_box,
                             problem.eps_x, problem.eps_u, obstacles=list(problem.obstacles))
-    if not polytope:   # an honest refusal, not a run stuck at the seam
-        invariant.refuse_wrap("SafetyGuard: invariant")
     if not problem.solver_margin < invariant.separation:
         raise ValueError(f"SafetyGuard: invariant: the set's witnesses keep separation {invariant.separation:g}, "
                          f"not more than this guard's solver margin {problem.solver_margin:g}")
@@ -301,6 +304,7 @@ def _with_invariant(problem: GuardProblem, invariant) -> GuardProblem:
         problem = problem.with_terminal(invariant.complement_boxes())
     else:                       # control invariant: every box in C: X minus C as extra obstacles
         problem = problem.with_obstacles(invariant.complement_boxes())
-    # the set's witnesses are certified with the boxes its search used
+    # the set's witnesses are certified with the boxes its search used; a set that wraps a dim makes the guard wrap it
+    problem = problem.with_periodic(invariant.periodic)
     return problem.with_increments(cached_table(problem.model, problem.state_box, problem.control_box, problem.eps_u,
                                                 invariant.controls))

@@ -382,15 +382,6 @@ class InvariantSet:
         c_lo, c_hi = self.cells.bounds()
         return [Box(lo, hi) for lo, hi in zip(c_lo[self.alive], c_hi[self.alive], strict=True)]
 
-    def refuse_wrap(self, where: str) -> None:
-        """ValueError starting with ``where`` when the set wraps a state dim: the guard's boxes do not wrap (X's faces
-        there are walls), so its witnesses across the seam would not certify online (``WitnessPolicy`` wraps)."""
-        if self.periodic:
-            raise ValueError(f"{where}: the set wraps state dims {list(self.periodic)}, which the guard does not wrap "
-                             f"yet (X's faces there are walls), so its witnesses across the seam would not certify; "
-                             f"use it through rrtguard.control.invariant_policy.WitnessPolicy, or compute it without "
-                             f"periodic dims")
-
     def breaks_a2(self, eps_y) -> bool:
         """True when the measurement bound ``eps_y`` (one number per state dimension) is wider than C's eps_y in
         some dimension (beyond ``A2_RTOL``): the theorem's assumption A2 is not given for that step, so C's

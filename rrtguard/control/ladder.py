@@ -31,7 +31,8 @@ the runner skips to the cheap rungs (tail, witness), which need no solver; the s
 deadline plus a certificate's time.  The trust regions' rungs stop at ``REGION_SHARE`` of the deadline, so the
 exact rungs after them (at N > 1 the horizon-1 guard) always get the rest.  A step the deadline cut is marked
 (``GuardResult.deadline``); an exact rung that finished still gives the step's verdict ("infeasible" is then
-honest).  Exceptions are bugs: a rung that raises ends the step as ``error`` at once, nothing applied.
+honest).  A periodic problem whose measured box crosses the seam runs the cheap rungs only (``guard``).
+Exceptions are bugs: a rung that raises ends the step as ``error`` at once, nothing applied.
 """
 from __future__ import annotations
 
@@ -43,6 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..limits import check_horizon
+from ..periodic import crosses_seam
 from .backends import DEFAULT_TIME_LIMIT, SolverOptions, backend_class, make_backend
 from .certificate import certify_plan
 from .formulation import ENCODINGS
@@ -270,9 +272,13 @@ class Ladder:
         last: Failure | None = None
         decided: Failure | None = None
         skipped = []
+        p = self.problem
+        seam = bool(p.periodic) and crosses_seam(q.meas.lower, q.meas.upper, p.state_box, p.periodic)
         for tier in self.tiers:
             if (only is not None and tier.name not in only) or (not full and getattr(tier, "rung", "") != "region"):
                 continue
+            if seam and not tier.cheap:   # the solving rungs' boxes live in X as it is: a box across the seam is not
+                continue                  # theirs (the cheap rungs certify through the periodic chain)
             q.clock.share = tier.share
             left = None if tier.cheap else q.clock.left()
             if left is not None and left <= 0:   # past the rung's share of the deadline: cheap rungs still run
@@ -295,7 +301,7 @@ class Ladder:
                 last = fail
                 if getattr(tier, "rung", "") == "exact" and fail.status != "timeout":
                     decided = fail   # an exact rung finished: its verdict stands, whatever the deadline cut before
-        return self._fail(q, decided or self._verdict(q, last, skipped))
+        return self._fail(q, decided or self._verdict(q, last, skipped, seam))
 
     def _climb(self, tier: Tier, q: Query):
         """(the first certified result of the rung's attempts, None), or (None, its last failure or None)."""
@@ -314,9 +320,12 @@ class Ladder:
                 attempts.close()
 
     @staticmethod
-    def _verdict(q: Query, last: Failure | None, skipped: list) -> Failure:
+    def _verdict(q: Query, last: Failure | None, skipped: list, seam: bool = False) -> Failure:
         """Why the step has no certified control: the deadline when it cut the ladder (unless a rung failed as a
-        bug), else the last solving rung's failure."""
+        bug), else the last solving rung's failure (across the seam: that only the cheap rungs applied)."""
+        if seam and last is None:
+            last = Failure("infeasible", "the measured box crosses the periodic seam, where only the rungs without a "
+                           "solver apply (the shifted tail, the set's witnesses), and none gave a control")
         if q.clock.cut and (last is None or last.status != "error"):
             what = f"; rungs cut or skipped: {', '.join(dict.fromkeys(skipped))}" if skipped else ""
             return Failure("timeout", f"the step's deadline of {q.clock.deadline * 1e3:g} ms came before any "

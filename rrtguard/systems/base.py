@@ -220,7 +220,6 @@ class Platform:
                             eps_y=sc.eps_y, obstacles=self.guard_obstacles)
         else:
             C = InvariantSet.load(path)
-            C.refuse_wrap(f"{path}: [guard] invariant")   # as SafetyGuard would, but before any planning
             C.check_matches(f"{path}", self.model, sc.state_box, sc.control_box, self.eps_x, self.eps_u,
                             eps_y=sc.eps_y if sc.eps_y is not None else C.eps_y, obstacles=self.guard_obstacles)
         self._invariant = C
