@@ -18,6 +18,7 @@ from rrtguard.control.certificate import certify_plan
 from rrtguard.control.guard import SafetyGuard
 from rrtguard.control.invariant import InvariantSet
 from rrtguard.control.tiers.fallback import WITNESS
+from rrtguard.control.tiers.grid import GRID
 from rrtguard.measurement import MeasuredSet
 from rrtguard.model import double_integrator_net
 
@@ -89,8 +90,9 @@ def C() -> InvariantSet:
 
 @pytest.mark.parametrize("N", [1, 3])
 def test_a_cut_step_with_an_invariant_set_applies_the_witness_and_stays_in_c(C, N):
-    """A deadline no solving rung fits in: the step applies a witness of C (certified from the measured box), and
-    from states in C, under every sampled measurement, actuator and model error, the true next state lies in C."""
+    """A deadline no solving rung fits in: the step applies a rung without a solver -- the set's grid controls (a
+    one-step plan into C, scored) or a witness of C -- certified from the measured box, and from states in C, under
+    every sampled measurement, actuator and model error, the true next state lies in C."""
     g = SafetyGuard(NET, X, U, EPS_X, EPS_U, [POST], invariant=C, horizon=N, deadline=1e-9)
     rng = np.random.default_rng(0)
     cells = C.cell_boxes()
@@ -99,7 +101,7 @@ def test_a_cut_step_with_an_invariant_set_applies_the_witness_and_stays_in_c(C, 
         x = cells[k].sample(rng, 1)[0]
         y = x + rng.uniform(-EPS_Y, EPS_Y)
         r = g.solve(y, EPS_Y, X.center)
-        assert r.ok and r.tier == WITNESS and r.deadline, (r.status, r.message)
+        assert r.ok and r.tier in (GRID, WITNESS) and r.deadline, (r.status, r.message)
         meas = MeasuredSet(y, EPS_Y, X)
         assert certify_plan(g.problem, meas, r.controls)[-1].ok
         for _ in range(25):

@@ -17,21 +17,24 @@ word on.  The rungs, cheapest first:
    there, since its first step is a horizon-1 plan) -- the full MILP then only on a cold step, one with no hint
    and no reference controls to centre a region on; with an invariant set at N > 1 the horizon-1 rungs also
    follow the N-step MILP (from every state of C they are feasible);
-5. the shifted tail where ``tail="last"`` (the default: a fallback when the exact rungs find nothing), then the
-   invariant set's witness, or a safe polytope's linear witness (``tiers.fallback``; with a polytope P its faces
-   are rows of every MILP and a check of the certificate, so a rung that ignores them proposes, the certificate
-   refuses, and the next rung goes on).  With a k-step set C (``InvariantSet.steps`` > 1) C is a
-   terminal constraint: only a plan's last box must lie in C (the tiers' last stage, the certificate), a
-   witness is a sequence of up to k controls, and the shifted tail -- the committed rest of a plan or witness,
-   at any horizon, whatever ``tail`` says -- is what carries the state back into C (README, "Safe for good").
+5. with an invariant set C, its grid controls scored (``tiers.grid``: the one-step plans that end in C, toward
+   the reference; no solver, so they run past the deadline; at N = 1 their best also competes with an answer the
+   deadline cut short, and the lower objective is applied); the shifted tail where ``tail="last"`` (the default:
+   a fallback when the exact rungs find nothing), then the invariant set's witness, or a safe polytope's linear
+   witness (``tiers.fallback``; with a polytope P its faces are rows of every MILP and a check of the
+   certificate, so a rung that ignores them proposes, the certificate refuses, and the next rung goes on).  With
+   a k-step set C (``InvariantSet.steps`` > 1) C is a terminal constraint: only a plan's last box must lie in C
+   (the tiers' last stage, the certificate), a witness is a sequence of up to k controls, and the shifted tail --
+   the committed rest of a plan or witness, at any horizon, whatever ``tail`` says -- is what carries the state
+   back into C (README, "Safe for good").
 
-Time: ``deadline`` (seconds per step, None: none) is the runner's.  Each solving rung gets the time left (HiGHS
-its time limit; an incumbent the deadline stops is certified and applied, marked); once the deadline has passed
-the runner skips to the cheap rungs (tail, witness), which need no solver; the step's wall time stays within the
-deadline plus a certificate's time.  The trust regions' rungs stop at ``REGION_SHARE`` of the deadline, so the
-exact rungs after them (at N > 1 the horizon-1 guard) always get the rest.  A step the deadline cut is marked
-(``GuardResult.deadline``); an exact rung that finished still gives the step's verdict ("infeasible" is then
-honest).  A periodic problem whose measured box crosses the seam runs the cheap rungs only (``guard``).
+Time: ``deadline`` (seconds per step, None: none) is the runner's.  Each solving rung gets the time left (HiGHS its
+time limit; an incumbent the deadline stops is certified and applied, marked); once the deadline has passed the
+runner skips to the cheap rungs (grid controls, tail, witness), which need no solver; the step's wall time stays
+within the deadline plus a few certificates' time.  The trust regions' rungs stop at ``REGION_SHARE`` of the
+deadline, so the exact rungs after them (at N > 1 the horizon-1 guard) always get the rest.  A step the deadline cut
+is marked (``GuardResult.deadline``); an exact rung that finished still gives the step's verdict ("infeasible" is
+then honest).  A periodic problem whose measured box crosses the seam runs the cheap rungs only (``guard``).
 Exceptions are bugs: a rung that raises ends the step as ``error`` at once, nothing applied.
 """
 from __future__ import annotations
@@ -52,8 +55,9 @@ from .milp_step import StepMilp
 from .polytope import PolytopeSet
 from .problem import GuardProblem
 from .result import GuardResult, GuardStatus, describe_exception
-from .tier import Candidate, Clock, DeadlineReached, Failure, Query, Tier
+from .tier import Candidate, Clock, DeadlineReached, Failure, Query, Tier, objective
 from .tiers.fallback import PolytopeWitnessTier, ShiftedTailTier, WitnessTier
+from .tiers.grid import GridTier, grid_controls
 from .tiers.milp import FullMilpTier
 from .tiers.phase_lp import PhaseLpTier
 from .tiers.region import WIDE, FixedMilpTier, RegionMilpTier, RegionSpec
@@ -181,13 +185,21 @@ def build_ladder(problem: GuardProblem, options: GuardOptions, horizon: int, inv
         for c in (hint, nominal):
             tiers += region_tiers(RegionSpec(c.name, c.label, c.centre, step, scale=o.wide))
     tiers += _exact_rungs(problem, o, step, horizon, fixed, invariant, one_step)
+    scored, witness = _set_rungs(problem, invariant)
+    tiers += scored
     if (o.tail == "last" and horizon > 1) or (k_step and o.tail != "early"):
         tiers.append(ShiftedTailTier(horizon))   # k-step C: the committed rest of a witness, at any horizon
+    return tiers + witness
+
+
+def _set_rungs(problem, invariant) -> tuple[list, list]:
+    """The set's rungs: (before the shifted tail, after it) -- an ``InvariantSet``'s grid controls (one step into C,
+    scored) and its witnesses; a safe polytope's linear witness; none without a set."""
+    if invariant is None:
+        return [], []
     if isinstance(invariant, PolytopeSet):
-        tiers.append(PolytopeWitnessTier(invariant))
-    elif invariant is not None:
-        tiers.append(WitnessTier(invariant))
-    return tiers
+        return [], [PolytopeWitnessTier(invariant)]
+    return [GridTier(grid_controls(invariant.controls, problem.control_box))], [WitnessTier(invariant)]
 
 
 def _exact_rungs(problem, o: GuardOptions, step, horizon, fixed, invariant, one_step) -> list[Tier]:
@@ -207,6 +219,17 @@ def _exact_rungs(problem, o: GuardOptions, step, horizon, fixed, invariant, one_
     for t in exact:
         t.rung = "exact"
     return exact
+
+
+def _applies(tier: Tier, only, full: bool, seam: bool, held) -> bool:
+    """Whether ``tier`` runs this step: among ``only``'s names, a region's rung when not ``full``, no solving rung
+    on a measured box across the seam (their boxes live in X as it is; the cheap rungs certify through the periodic
+    chain), and once a cut answer is held only the rungs that compete with it."""
+    if (only is not None and tier.name not in only) or (not full and getattr(tier, "rung", "") != "region"):
+        return False
+    if seam and not tier.cheap:
+        return False
+    return held is None or tier.competes
 
 
 class _Alias(Tier):
@@ -255,6 +278,8 @@ class Ladder:
     def __init__(self, problem: GuardProblem, tiers: list[Tier], horizon: int, build_ms: float = 0.0):
         self.problem, self.tiers, self.horizon, self.build_ms = problem, tiers, check_horizon(horizon), build_ms
         self._cert_s = 5e-4   # a running estimate of one certificate's seconds (the deadline's reserve)
+        # a horizon-1 rung that competes with a cut answer (the objectives then compare one box with one box)
+        self._competitor = self.horizon == 1 and any(t.competes for t in tiers)
 
     def tier(self, name: str) -> Tier:
         """The rung called ``name`` (ValueError listing the names otherwise)."""
@@ -274,11 +299,10 @@ class Ladder:
         skipped = []
         p = self.problem
         seam = bool(p.periodic) and crosses_seam(q.meas.lower, q.meas.upper, p.state_box, p.periodic)
+        held = None   # a solving rung's answer the deadline cut short: a competing rung may still beat it
         for tier in self.tiers:
-            if (only is not None and tier.name not in only) or (not full and getattr(tier, "rung", "") != "region"):
+            if not _applies(tier, only, full, seam, held):
                 continue
-            if seam and not tier.cheap:   # the solving rungs' boxes live in X as it is: a box across the seam is not
-                continue                  # theirs (the cheap rungs certify through the periodic chain)
             q.clock.share = tier.share
             left = None if tier.cheap else q.clock.left()
             if left is not None and left <= 0:   # past the rung's share of the deadline: cheap rungs still run
@@ -295,13 +319,28 @@ class Ladder:
                 return self._fail(q, Failure("error", f"the guard's {tier.name} rung failed: "
                                              f"{describe_exception(exc)}"))
             if result is not None:
-                return result
+                held, done = self._weigh(tier, result, held)
+                if done is not None:
+                    return done
+                continue
             # a fallback's failure (a tail or witness that does not pass) never hides why the solving rungs failed
             if fail is not None and (last is None or not tier.cheap):
                 last = fail
                 if getattr(tier, "rung", "") == "exact" and fail.status != "timeout":
                     decided = fail   # an exact rung finished: its verdict stands, whatever the deadline cut before
+        if held is not None:
+            return held
         return self._fail(q, decided or self._verdict(q, last, skipped, seam))
+
+    def _weigh(self, tier: Tier, result: GuardResult, held: GuardResult | None):
+        """(the answer to hold, the step's answer or None) after ``tier`` certified ``result``: against a held answer
+        the lower objective (the same objective on certified boxes, one step each); an answer the deadline cut short
+        (not the rung's optimum) is held while a competing rung may follow (``Tier.competes``, horizon 1)."""
+        if held is not None:
+            return None, (result if result.objective < held.objective else held)
+        if self._competitor and result.deadline and not result.exact and not tier.cheap:
+            return result, None
+        return None, result
 
     def _climb(self, tier: Tier, q: Query):
         """(the first certified result of the rung's attempts, None), or (None, its last failure or None)."""
@@ -325,7 +364,8 @@ class Ladder:
         bug), else the last solving rung's failure (across the seam: that only the cheap rungs applied)."""
         if seam and last is None:
             last = Failure("infeasible", "the measured box crosses the periodic seam, where only the rungs without a "
-                           "solver apply (the shifted tail, the set's witnesses), and none gave a control")
+                           "solver apply (the set's grid controls, the shifted tail, its witnesses), and none gave a "
+                           "control")
         if q.clock.cut and (last is None or last.status != "error"):
             what = f"; rungs cut or skipped: {', '.join(dict.fromkeys(skipped))}" if skipped else ""
             return Failure("timeout", f"the step's deadline of {q.clock.deadline * 1e3:g} ms came before any "
@@ -347,13 +387,7 @@ class Ladder:
             return None, Failure("uncertified", f"certificate rejected the {tier.name}'s control{where}: {bad.reason}",
                                  c.solver_ms, c.n_binaries, c.n_obstacles, c.milp_box, c.milp_objective, bad)
         boxes = [cert.box for cert in certs]
-        if not c.scored:
-            obj = float("nan")
-        elif q.u_nom is None:   # over the horizon's boxes (a k-step witness may hold more)
-            obj = float(sum(np.dot(p.weights, np.maximum(np.abs(b.lower - xr), np.abs(b.upper - xr)))
-                            for b, xr in zip(boxes[:len(q.x_refs)], q.x_refs[:len(boxes)], strict=True)))
-        else:
-            obj = float(np.dot(p.u_weights, np.abs(controls[0] - q.u_nom)))
+        obj = objective(p, q, controls, boxes) if c.scored else float("nan")
         total = q.clock.elapsed_ms()
         return GuardResult(status=GuardStatus.OPTIMAL, u=controls[0], box=boxes[0], milp_box=c.milp_box,
                            objective=obj, n_binaries=c.n_binaries, build_ms=self.build_ms, solve_ms=total,

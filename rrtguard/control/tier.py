@@ -29,7 +29,7 @@ from ..boxes import Box
 from ..measurement import MeasuredSet
 from .problem import GuardProblem
 
-__all__ = ["Query", "Candidate", "Failure", "Tier", "Clock", "DeadlineReached"]
+__all__ = ["Query", "Candidate", "Failure", "Tier", "Clock", "DeadlineReached", "objective"]
 
 
 class DeadlineReached(Exception):
@@ -134,12 +134,24 @@ class Tier:
     """A rung of the ladder (module docstring).  ``name``: how results name it; ``cheap``: runs even after the
     deadline (no solver, certificate-sized work); ``horizon``: the number of controls it plans (1 for the
     horizon-1 rungs of a longer guard: their control is certified for one step); ``share``: the fraction of the
-    step's deadline by which it must be done (the trust regions leave the rest to the exact rungs)."""
+    step's deadline by which it must be done (the trust regions leave the rest to the exact rungs); ``competes``:
+    its best candidate is weighed against a solving rung's answer that the deadline cut short (``ladder``)."""
 
     name: str = ""
     cheap: bool = False
     horizon: int = 1
     share: float = 1.0
+    competes: bool = False
 
     def try_step(self, problem: GuardProblem, query: Query) -> Iterator[Candidate | Failure]:
         raise NotImplementedError
+
+
+def objective(problem: GuardProblem, q: Query, controls, boxes) -> float:
+    """The step's objective on certified boxes: ``solve``'s weighted worst-case l1 distance of each box to its
+    reference, summed over the horizon's boxes (eq. mip_objective; a k-step witness may hold more boxes than
+    references), or ``filter``'s weighted l1 distance of the first control to the nominal one."""
+    if q.u_nom is not None:
+        return float(np.dot(problem.u_weights, np.abs(np.asarray(controls)[0] - q.u_nom)))
+    return float(sum(np.dot(problem.weights, np.maximum(np.abs(b.lower - xr), np.abs(b.upper - xr)))
+                     for b, xr in zip(boxes[:len(q.x_refs)], q.x_refs[:len(boxes)], strict=True)))
