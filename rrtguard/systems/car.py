@@ -54,11 +54,14 @@ class CarPlatform(Platform):
     planner_defaults = PlannerSettings(goal_tolerance=1.5, steer="grid", time_limit=120.0,
                                        max_nodes=100_000, goal_bias=0.05, extend=10, heading_weight=5.0,
                                        body=True, body_bins=36, goal_shot=20, restart_nodes=20_000, hold=hold_steps)
-    #: weight of the heading (m per rad) in the guard's l1 objective; not the planner's metric weight, which is
-    #: the ``heading_weight`` planner setting (5.0 above, a map's [planner] key)
-    objective_heading_weight = 0.5
     #: the pure-pursuit look-ahead (m): the guard aims at the first waypoint this far from the last box
     lookahead_m = 3.0
+    #: weight of the heading (m per rad) in the guard's l1 objective: a heading error of d theta, held over the
+    #: look-ahead, is lookahead_m d theta of lateral error.  One step's steering moves only the next heading, so a
+    #: lower weight makes a model that knows it (the hand-built net) drive straight past its turns: at 0.5, with
+    #: the car maze's set, it circled for 3,000 steps; at 3, reached in 438 (README, the car maze).  Not the
+    #: planner's metric weight, which is the ``heading_weight`` planner setting (5.0 above, a map's [planner] key)
+    objective_heading_weight = lookahead_m
 
     @property
     def control_period(self) -> float:
