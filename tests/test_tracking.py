@@ -144,8 +144,13 @@ def test_horizon_trace_records_and_plots_predicted_boxes(tmp_path):
     plan = pf.plan(seed=1)
     tr = track(pf, plan.reference, seed=0, max_steps=40)
     recs = tr.trace_json()
-    # a step that applied the shifted tail of the last plan (no objective) holds that tail's boxes
-    assert recs and all(np.asarray(r["pred_lower"]).shape == (3, 2) for r in recs if r.get("objective") is not None)
+    # a step that applied the shifted tail of the last plan (no objective) holds that tail's boxes; one the deadline
+    # left to the horizon-1 rungs (``short_steps``, a loaded machine) holds its one box, so no predicted boxes
+    one = [r for r in recs if r["tier"].startswith("horizon-1")]
+    assert all("pred_lower" not in r for r in one)
+    assert recs and all(np.asarray(r["pred_lower"]).shape == (3, 2) for r in recs
+                        if r.get("objective") is not None and r not in one)
+    assert len(one) < len(recs) // 2, [r["tier"] for r in recs]
     assert all(len(r.get("pred_lower") or [0]) <= 2 for r in recs if r.get("objective") is None)
     for r in recs:
         if "pred_lower" in r:  # absent for a one-box tail
