@@ -156,7 +156,9 @@ class SafetyFilterWrapper(gym.Wrapper):
             kw["hint"] = self._tail
         if self.deadline is not None:
             kw["deadline"] = self.deadline
-        breach = self._prior is not None and X is not None and MeasuredSet(y, ey, X, self._prior).missed_prior
+        per = getattr(getattr(self.guard, "problem", None), "periodic", ())   # the dims the guard wraps (its set's)
+        breach = (self._prior is not None and X is not None
+                  and MeasuredSet(y, ey, X, self._prior, periodic=per).missed_prior)
         self.breaches += int(breach)
         C = getattr(self.guard, "invariant", None)
         a2_broken = C is not None and C.breaks_a2(ey)

@@ -114,3 +114,65 @@ def test_the_full_ladder_near_the_seam(C):
     guard = SafetyGuard(NET, X, U, EPS_X, EPS_U, [POST], invariant=C, deadline=0.05)
     out = _guard_rollouts(C, guard, np.random.default_rng(6), 1, 60)
     assert out["none"] == 0 and out["unsafe"] == 0 and out["outside_box"] == 0 and out["late"] == 0, out
+
+
+class _CarEnv:
+    """A Gymnasium env of the true kinematic car in the square, its heading kept in [-pi, pi); the observation is
+    the state plus noise within eps_y."""
+
+    def __new__(cls, C, seed):
+        import gymnasium as gym
+
+        class Env(gym.Env):
+            observation_space = gym.spaces.Box(-np.inf, np.inf, (3,))
+            action_space = gym.spaces.Box(U.lower.astype(np.float32), U.upper.astype(np.float32))
+
+            def reset(self, *, seed=None, options=None):
+                super().reset(seed=seed)
+                c_lo, c_hi = C.cells.bounds()
+                ids = np.flatnonzero(C.alive)
+                k = ids[self.np_random.integers(ids.size)]
+                self.x = self.np_random.uniform(c_lo[k], c_hi[k])
+                return self._obs(), {}
+
+            def _obs(self):
+                return self.x + self.np_random.uniform(-1, 1, 3) * EPS_Y
+
+            def step(self, u):
+                w = self.np_random.uniform(-1, 1, 2) * EPS_U
+                x_old, self.x = self.x, wrap(CAR.step(self.x, U.clip_point(np.asarray(u, float) + w)))
+                self.crossed = abs(self.x[2] - x_old[2]) > np.pi
+                unsafe = not X.contains(self.x) or POST.contains(self.x)
+                return self._obs(), 0.0, False, False, {"unsafe": unsafe}
+
+        return Env()
+
+
+def test_the_gymnasium_wrapper_with_a_wrapping_set_sees_no_breach_at_the_seam(C):
+    """The wrapper's breach check wraps as the guard does: a policy that turns left at random speeds (the heading
+    through +-pi lap after lap), no step counted as a breach, none unsafe, every step certified (the cheap rungs:
+    those a step across the seam has)."""
+    from rrtguard.control.tiers.fallback import TAIL, WITNESS
+    from rrtguard.control.tiers.grid import GRID
+    from rrtguard.gym import SafetyFilterWrapper
+
+    guard = SafetyGuard(NET, X, U, EPS_X, EPS_U, [POST], invariant=C)
+    guard.ladder.tiers = [t for t in guard.ladder.tiers if t.name in (GRID, TAIL, WITNESS)]
+    env = SafetyFilterWrapper(_CarEnv(C, 0), guard, EPS_Y, on_infeasible="nominal")
+    rng = np.random.default_rng(7)
+    env.reset(seed=7)
+    crossed = 0
+    for _ in range(400):
+        _, _, _, _, info = env.step([rng.uniform(2.0, 5.0), 0.6])
+        assert info["rrtguard"]["status"] == "optimal" and not info["unsafe"], info["rrtguard"]
+        crossed += int(env.unwrapped.crossed)
+    assert env.breaches == 0 and crossed >= 2
+    # a prior that runs past pi and a state just past -pi are the same heading: no breach; the far side is one
+    x = np.array([-15.0, 0.0, 3.15 - 2 * np.pi])
+    env.unwrapped.x = x
+    for theta, breach in ((3.15 - 2 * np.pi, False), (0.0, True)):
+        env._prior, env._tail = Box([-15.2, -0.2, 3.12], [-14.8, 0.2, 3.17]), None
+        env.unwrapped.x = np.array([-15.0, 0.0, theta])
+        env._obs = env.unwrapped._obs()
+        _, rec = env.filter([3.0, 0.0])
+        assert rec["breach"] is breach, (theta, rec)
