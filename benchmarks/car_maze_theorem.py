@@ -27,13 +27,8 @@ from invariant_rollouts import rollouts  # noqa: E402
 from rrtguard.boxes import Box  # noqa: E402
 from rrtguard.control.invariant import InvariantSet  # noqa: E402
 from rrtguard.io import load_model_with_extras, model_eps_x  # noqa: E402
+from rrtguard.periodic import wrap_point  # noqa: E402
 from rrtguard.systems import CarKinematics  # noqa: E402
-
-
-def wrap(x):
-    x = np.array(x, float)
-    x[2] = -np.pi + np.mod(x[2] + np.pi, 2 * np.pi)
-    return x
 
 
 def main() -> None:
@@ -52,7 +47,8 @@ def main() -> None:
     for mode, seed in (("uniform", 1), ("corners", 2)):
         t = time.time()
         out = rollouts(C, model, sc.state_box, sc.control_box, ex, pf.eps_u, C.eps_y, obs, np.random.default_rng(seed),
-                       a.starts, a.steps, mode=mode, truth=lambda x, u, wx: car.step(x, u), wrap=wrap)
+                       a.starts, a.steps, mode=mode, truth=lambda x, u, wx: car.step(x, u),
+                       wrap=lambda x: wrap_point(x, sc.state_box, (2,)))
         print(f"{mode}: {out} ({time.time() - t:.0f} s)", flush=True)
 
 

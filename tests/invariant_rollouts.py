@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from rrtguard.control.invariant_policy import WitnessPolicy
+from rrtguard.periodic import contains_mod
 
 
 def rollouts(C, net, X, U, eps_x, eps_u, eps_y, obstacles, rng, n_starts, n_steps, nominal=None, mode="uniform",
@@ -46,7 +47,7 @@ def rollouts(C, net, X, U, eps_x, eps_u, eps_y, obstacles, rng, n_starts, n_step
                 break
             out[r.source] += 1
             x = step(x, U.clip_point(r.u + draw(n_u) * eps_u), draw(n_x) * eps_x)
-            out["outside_box"] += int(not _in_box(r.box, x, X, C.periodic))
+            out["outside_box"] += int(not contains_mod(r.box, x, X, C.periodic))
             if wrap is not None:
                 x = wrap(x)
             out["unsafe"] += int(not X.contains(x) or any(o.contains(x) for o in obstacles))
@@ -54,11 +55,3 @@ def rollouts(C, net, X, U, eps_x, eps_u, eps_y, obstacles, rng, n_starts, n_step
             out["late"] += int(since_c > C.steps)
     return out
 
-
-def _in_box(box, x, X, periodic) -> bool:
-    """x in the box, periodic dims modulo the period (the box's lower end in [x_lo, x_hi), it may run past)."""
-    x = np.array(x, float)
-    for d in periodic:
-        P = X.width[d]
-        x[d] = box.lower[d] + np.mod(x[d] - box.lower[d], P)
-    return bool(box.contains(x))

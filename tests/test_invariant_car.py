@@ -15,6 +15,7 @@ from rrtguard.control.guard import SafetyGuard
 from rrtguard.control.invariant import InvariantSet
 from rrtguard.control.invariant_image import Images
 from rrtguard.learning.car_pwl import car_pwl_net
+from rrtguard.periodic import contains_mod, wrap_point
 from rrtguard.systems import CarKinematics
 
 CAR = CarKinematics()
@@ -39,9 +40,7 @@ def C():
 
 
 def wrap(x):
-    x = np.array(x, float)
-    x[2] = -np.pi + np.mod(x[2] + np.pi, 2 * np.pi)
-    return x
+    return wrap_point(x, X, (2,))
 
 
 def test_the_set_uses_the_table_and_holds_half_the_square(C):
@@ -84,10 +83,7 @@ def _guard_rollouts(C, guard, rng, n_starts, n_steps, only=None):
                 break
             x_old, x = x, wrap(CAR.step(x, U.clip_point(r.u + rng.uniform(-1, 1, 2) * EPS_U)))
             out["seam"] += int(abs(x[2] - x_old[2]) > np.pi)   # the true heading went through +-pi
-            inside = x.copy()
-            if inside[2] < r.box.lower[2]:
-                inside[2] += 2 * np.pi
-            out["outside_box"] += int(not r.box.contains(inside))
+            out["outside_box"] += int(not contains_mod(r.box, x, X, (2,)))
             out["unsafe"] += int(not X.contains(x) or POST.contains(x))
             since_c = 0 if C.contains(x) else since_c + 1
             out["late"] += int(since_c > C.steps)

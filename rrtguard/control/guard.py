@@ -58,8 +58,8 @@ class SafetyGuard:
     A set with periodic dims (``InvariantSet.periodic``, the car's heading) makes the guard wrap them
     (``GuardProblem.periodic``): the measured box wraps instead of being cut by X there (``MeasuredSet``), the
     certificate cuts a box at the seam (``certificate``), and a step whose measured box crosses the seam runs only
-    the rungs that need no solver (the shifted tail, C's witnesses): the solving rungs keep their boxes inside X as
-    it is.  The true state is then taken modulo the period (``tracking``).
+    the rungs that need no solver (C's grid controls, the shifted tail, its witnesses): the solving rungs keep their
+    boxes inside X as it is.  The true state is then taken modulo the period (``tracking``).
     Or a ``PolytopeSet`` P (``polytope``): every predicted box must lie in P (its faces are rows of every MILP and
     a check of the certificate), and P's linear witness at the measured centre is the last rung; the same
     guarantee from every state of P.
