@@ -306,5 +306,8 @@ def _with_invariant(problem: GuardProblem, invariant) -> GuardProblem:
         problem = problem.with_obstacles(invariant.complement_boxes())
     # the set's witnesses are certified with the boxes its search used; a set that wraps a dim makes the guard wrap it
     problem = problem.with_periodic(invariant.periodic)
-    return problem.with_increments(cached_table(problem.model, problem.state_box, problem.control_box, problem.eps_u,
-                                                invariant.controls))
+    problem = problem.with_increments(cached_table(problem.model, problem.state_box, problem.control_box,
+                                                   problem.eps_u, invariant.controls))
+    if problem.periodic:
+        problem.wide   # noqa: B018 -- built here, with the guard, not on its first step
+    return problem

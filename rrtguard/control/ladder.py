@@ -30,12 +30,13 @@ word on.  The rungs, cheapest first:
 
 Time: ``deadline`` (seconds per step, None: none) is the runner's.  Each solving rung gets the time left (HiGHS its
 time limit; an incumbent the deadline stops is certified and applied, marked); once the deadline has passed the
-runner skips to the cheap rungs (grid controls, tail, witness), which need no solver; the step's wall time stays
-within the deadline plus a few certificates' time.  The trust regions' rungs stop at ``REGION_SHARE`` of the
-deadline, so the exact rungs after them (at N > 1 the horizon-1 guard) always get the rest.  A step the deadline cut
-is marked (``GuardResult.deadline``); an exact rung that finished still gives the step's verdict ("infeasible" is
-then honest).  A periodic problem whose measured box crosses the seam runs the cheap rungs only (``guard``).
-Exceptions are bugs: a rung that raises ends the step as ``error`` at once, nothing applied.
+runner skips to the cheap rungs (grid controls, tail, witness), which need no solver; the solving rungs stop early
+enough to leave them the certificates they compute (``Tier.certificates``, timed as the last steps' certificates),
+so the step's wall time stays within the deadline plus a certificate's time.  The trust regions' rungs stop at
+``REGION_SHARE`` of the deadline, so the exact rungs after them (at N > 1 the horizon-1 guard) always get the rest.
+A step the deadline cut is marked (``GuardResult.deadline``); an exact rung that finished still gives the step's
+verdict ("infeasible" is then honest).  A periodic problem whose measured box crosses the seam runs the cheap rungs
+only (``guard``). Exceptions are bugs: a rung that raises ends the step as ``error`` at once, nothing applied.
 """
 from __future__ import annotations
 
@@ -280,6 +281,8 @@ class Ladder:
         self._cert_s = 5e-4   # a running estimate of one certificate's seconds (the deadline's reserve)
         # a horizon-1 rung that competes with a cut answer (the objectives then compare one box with one box)
         self._competitor = self.horizon == 1 and any(t.competes for t in tiers)
+        # the certificates kept back from the solving rungs: the answer's and the cheap rungs' own (the set's grid)
+        self._reserve = 2 + sum(t.certificates for t in tiers if t.cheap)
 
     def tier(self, name: str) -> Tier:
         """The rung called ``name`` (ValueError listing the names otherwise)."""
@@ -293,7 +296,7 @@ class Ladder:
         the trust regions' rungs only), or the step's failure."""
         if q.meas.empty:
             return self._fail(q, Failure("infeasible", q.meas.reason))
-        q.clock.reserve = 2 * self._cert_s
+        q.clock.reserve = self._reserve * self._cert_s
         last: Failure | None = None
         decided: Failure | None = None
         skipped = []

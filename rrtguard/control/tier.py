@@ -135,13 +135,15 @@ class Tier:
     deadline (no solver, certificate-sized work); ``horizon``: the number of controls it plans (1 for the
     horizon-1 rungs of a longer guard: their control is certified for one step); ``share``: the fraction of the
     step's deadline by which it must be done (the trust regions leave the rest to the exact rungs); ``competes``:
-    its best candidate is weighed against a solving rung's answer that the deadline cut short (``ladder``)."""
+    its best candidate is weighed against a solving rung's answer that the deadline cut short (``ladder``);
+    ``certificates``: how many certificates a cheap rung computes itself (the deadline keeps their time back)."""
 
     name: str = ""
     cheap: bool = False
     horizon: int = 1
     share: float = 1.0
     competes: bool = False
+    certificates: int = 0
 
     def try_step(self, problem: GuardProblem, query: Query) -> Iterator[Candidate | Failure]:
         raise NotImplementedError

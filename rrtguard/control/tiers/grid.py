@@ -49,6 +49,7 @@ class GridTier(Tier):
 
     def __init__(self, controls):
         self.controls = np.atleast_2d(np.asarray(controls, dtype=np.float64))
+        self.certificates = len(self.controls)   # one a control: the deadline keeps their time back
 
     def try_step(self, problem: GuardProblem, q: Query):
         scored = []
