@@ -24,18 +24,9 @@ from __future__ import annotations
 import numpy as np
 
 from .boxes import Box, as_vector
-from .periodic import normalize
+from .periodic import nearest_copy, normalize
 
 __all__ = ["MeasuredSet"]
-
-
-class _Bounds:
-    """A prior's copy (possibly unbounded in a periodic dim), as the intersection below reads it."""
-
-    __slots__ = ("lower", "upper")
-
-    def __init__(self, lower, upper):
-        self.lower, self.upper = lower, upper
 
 
 class MeasuredSet:
@@ -61,27 +52,18 @@ class MeasuredSet:
         lo, hi = np.nextafter(self.y - self.eps_y, -np.inf), np.nextafter(self.y + self.eps_y, np.inf)
         wall = np.array([d not in per for d in range(n)], bool)
         lo, hi = np.where(wall, np.maximum(X.lower, lo), lo), np.where(wall, np.minimum(X.upper, hi), hi)
+        p_lo, p_hi = (None, None) if prior is None else (prior.lower, prior.upper)
         if per:
             lo, hi = normalize(lo, hi, X, per)
-            if prior is not None:
-                p_lo, p_hi = prior.lower.copy(), prior.upper.copy()
-                for d in per:
-                    P = X.width[d]
-                    if (hi[d] - lo[d]) + (p_hi[d] - p_lo[d]) >= P:   # two copies could meet it: no cut (sound)
-                        p_lo[d], p_hi[d] = -np.inf, np.inf
-                        continue
-                    # narrower together than a period: only the copy nearest the measured box can meet it
-                    k = np.round(((lo[d] + hi[d]) - (p_lo[d] + p_hi[d])) / 2 / P)
-                    if k:
-                        p_lo[d], p_hi[d] = np.nextafter(p_lo[d] + k * P, -np.inf), np.nextafter(p_hi[d] + k * P, np.inf)
-                prior = _Bounds(p_lo, p_hi)
+            if prior is not None:   # the prior's copy that can meet the measured box (``periodic.nearest_copy``)
+                p_lo, p_hi = nearest_copy(lo, hi, p_lo, p_hi, X, per)
         self.reason, self.missed_prior = "", False
         if np.any(lo > hi):
             j = int(np.argmax(lo > hi))
             self.reason = (f"the measured box [y - eps_y, y + eps_y] misses X in dimension {j} "
                            f"(y[{j}] = {self.y[j]}, eps_y[{j}] = {self.eps_y[j]})")
         elif prior is not None:
-            lo, hi = np.maximum(lo, prior.lower), np.minimum(hi, prior.upper)
+            lo, hi = np.maximum(lo, p_lo), np.minimum(hi, p_hi)
             if np.any(lo > hi):
                 j = int(np.argmax(lo > hi))
                 self.missed_prior = True   # a model breach: the prior was certified to hold this state

@@ -17,7 +17,7 @@ import numpy as np
 from .boxes import Box
 
 __all__ = ["normalize", "seam_parts", "shift_out", "copies", "stack_copies", "wrap_point", "contains_mod",
-           "crosses_seam", "widened"]
+           "crosses_seam", "widened", "nearest_copy"]
 
 
 def normalize(lo, hi, X: Box, periodic) -> tuple[np.ndarray, np.ndarray]:
@@ -130,3 +130,19 @@ def contains_mod(box: Box, x, X: Box, periodic) -> bool:
 def crosses_seam(lo, hi, X: Box, periodic) -> bool:
     """The normalized box [lo, hi] runs past x_hi (or a hair below x_lo) in some periodic dim: more than one part."""
     return any(hi[d] > X.upper[d] or lo[d] < X.lower[d] for d in periodic)
+
+
+def nearest_copy(lo, hi, p_lo, p_hi, X: Box, periodic) -> tuple[np.ndarray, np.ndarray]:
+    """The bounds of the box [p_lo, p_hi] moved by whole periods (rounded outward) next to the normalized box
+    [lo, hi], for intersecting the two: where the two together are narrower than a period only the nearest copy can
+    meet [lo, hi]; where they are not, two copies could, and the dim is left unbounded (no cut: sound)."""
+    p_lo, p_hi = np.array(p_lo, np.float64), np.array(p_hi, np.float64)
+    for d in periodic:
+        P = X.width[d]
+        if (hi[d] - lo[d]) + (p_hi[d] - p_lo[d]) >= P:
+            p_lo[d], p_hi[d] = -np.inf, np.inf
+            continue
+        k = np.round(((lo[d] + hi[d]) - (p_lo[d] + p_hi[d])) / 2 / P)
+        if k:
+            p_lo[d], p_hi[d] = np.nextafter(p_lo[d] + k * P, -np.inf), np.nextafter(p_hi[d] + k * P, np.inf)
+    return p_lo, p_hi
