@@ -4,7 +4,7 @@ measured set never loses a state the prior and the measurement both allow."""
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from rrtguard.boxes import Box
@@ -58,7 +58,8 @@ def test_a_box_across_the_seam_is_cut_not_refused():
     assert -np.pi <= cert.box.lower[2] < np.pi
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=300, deadline=None)
+@example(theta=2.0, ey=4.0, pw=3.0, off=0.0, off2=1.0, k=0)   # together wider than a period: no cut, or t is lost
 @given(theta=st.floats(-10, 10), ey=st.floats(0.0, 4.0), pw=st.floats(0.0, 4.0), off=st.floats(-1, 1),
        off2=st.floats(-1, 1), k=st.integers(-1, 1))
 def test_the_wrapped_measured_set_keeps_every_state_both_allow(theta, ey, pw, off, off2, k):
