@@ -70,6 +70,7 @@ class RunSpec:
     trust_code: bool = False          # the caller's decision that the map's [model] dynamics may be imported
     digest: str = ""                  # the run's digest as the campaign computed it ("": run_one computes it)
     deadline: float | str | None = None   # seconds per guard step, "off", or None: the map's [guard] deadline
+    model: str = ""                   # a model file replacing the map's network (absolute; "": the map's own)
 
     @property
     def file(self) -> str:
@@ -86,6 +87,8 @@ class RunSpec:
                 "horizon": self.horizon}
         if self.deadline is not None:   # only when given: the digests of runs made before the option stay valid
             opts["deadline"] = self.deadline
+        if self.model:                  # (the weights are in the digest anyway; this names the file)
+            opts["model"] = self.model
         return opts
 
 
@@ -109,7 +112,7 @@ def too_many_runs(n: int) -> str:
 
 def make_specs(maps: Iterable, seeds: Iterable[int], modes: Iterable[str], max_steps: int = 3000,
                plan_time: float | None = None, horizon: int | None = None,
-               trust_code: bool = False, deadline: float | str | None = None) -> list[RunSpec]:
+               trust_code: bool = False, deadline: float | str | None = None, model=None) -> list[RunSpec]:
     """Every map x seed x mode, in that order, each key once; unknown modes are a ValueError, more than
     ``MAX_RUNS`` runs a ``CampaignInputError`` (found before any is built)."""
     modes, maps = list(modes), list(maps)
@@ -121,13 +124,14 @@ def make_specs(maps: Iterable, seeds: Iterable[int], modes: Iterable[str], max_s
     n = count_runs(maps, seeds, modes)
     if n > MAX_RUNS:
         raise CampaignInputError(too_many_runs(n))
-    specs = {}
+    specs, model = {}, "" if model is None else os.path.abspath(str(model))
     for mp in maps:
         key, path = os.path.normpath(str(mp)), os.path.abspath(str(mp))
         for s in seeds:
             for m in modes:
                 spec = RunSpec(key, int(s), m, int(max_steps), None if plan_time is None else float(plan_time),
-                               path=path, horizon=horizon, trust_code=bool(trust_code), deadline=deadline)
+                               path=path, horizon=horizon, trust_code=bool(trust_code), deadline=deadline,
+                               model=model)
                 specs.setdefault(spec.key, spec)
     return list(specs.values())
 
@@ -175,18 +179,22 @@ def _read_files(platform) -> tuple:
 
 
 def _platform_for(map_path: str, trust_code: bool = False, horizon: int | None = None,
-                  deadline: float | str | None = None):
+                  deadline: float | str | None = None, model: str = ""):
     """The map's platform (cached per process while the map and the files it names are unchanged), with the
-    campaign's horizon and deadline (None: the map's): the one horizon its guard and its loop use."""
+    campaign's horizon and deadline (None: the map's): the one horizon its guard and its loop use; ``model``: a
+    model file replacing the map's network (``io.load_replacement``), "" for the map's own."""
+    from .io import load_replacement
     from .systems import load_scenario, make_platform, with_deadline
 
-    key = ("platform", map_path, os.stat(map_path).st_mtime_ns, trust_code, horizon, deadline)
+    stamp = os.stat(model).st_mtime_ns if model else None
+    key = ("platform", map_path, os.stat(map_path).st_mtime_ns, trust_code, horizon, deadline, model, stamp)
     with _LOCK:
         hit = _CACHE.get(key)
     if hit is not None and _read_files(hit[0]) == hit[1]:
         return hit[0]
-    platform = make_platform(with_deadline(load_scenario(map_path, trust_code=trust_code), deadline),
-                             horizon=horizon)
+    sc = with_deadline(load_scenario(map_path, trust_code=trust_code), deadline)
+    net, eps_x = load_replacement(model, sc.state_box, sc.control_box.dim) if model else (None, None)
+    platform = make_platform(sc, net, eps_x, horizon=horizon)
     with _LOCK:
         if len(_CACHE) > 32:
             _CACHE.clear()
@@ -233,7 +241,7 @@ def _digest_for(spec: RunSpec) -> str:
     """``run_digest`` of the spec's map with this process's platform; a map whose platform cannot be built gets a
     digest of its bytes and options (its runs are errors, recorded under it)."""
     try:
-        platform = _platform_for(spec.file, spec.trust_code, spec.horizon, spec.deadline)
+        platform = _platform_for(spec.file, spec.trust_code, spec.horizon, spec.deadline, spec.model)
     except Exception as exc:  # noqa: BLE001 -- the run itself reports the failure
         h = hashlib.sha256(f"unbuildable:{RECORD_VERSION}:{type(exc).__name__}:".encode())
         try:
@@ -263,7 +271,7 @@ def run_one(spec: RunSpec) -> dict:
     try:
         from .run import plan_once, track_plan
 
-        platform = _platform_for(spec.file, spec.trust_code, spec.horizon, spec.deadline)
+        platform = _platform_for(spec.file, spec.trust_code, spec.horizon, spec.deadline, spec.model)
         rec["horizon"] = platform.horizon
         rec["deadline_s"] = platform.deadline
         digest = run_digest(platform, spec)
@@ -628,7 +636,7 @@ def run_campaign(maps, seeds, modes, out, *, workers: int = 1, scheduler: str | 
                  max_steps: int = 3000, plan_time: float | None = None, horizon: int | None = None,
                  deadline: float | str | None = None, progress: bool = True, trust_code: bool = False,
                  on_record: Callable[[dict], None] | None = None,
-                 note: Callable[[str], None] | None = None) -> dict:
+                 note: Callable[[str], None] | None = None, model=None) -> dict:
     """Run every map x seed x mode without a valid record of its digest in ``out/runs.jsonl``; write
     campaign.json and campaign.png.
 
@@ -636,11 +644,12 @@ def run_campaign(maps, seeds, modes, out, *, workers: int = 1, scheduler: str | 
     ``client`` (a ``dask.distributed.Client``) runs on Dask instead.  ``trust_code``: the maps' ``[model]
     dynamics`` may be imported (passed to every worker in its ``RunSpec``; without it such a map's runs are
     errors).  ``note(text)`` is told, one line each, about records set aside (bad lines, other digests).
+    ``model``: a model file replacing every map's network (as plan-and-track's ``--model``; None: the maps' own).
     Returns the aggregate (also in campaign.json) with ``executed`` (runs done now), ``skipped`` (already
     finished) and ``set_aside`` ({bad, stale}) added.  ``CampaignInputError`` when another campaign holds the
     folder, the results file is not a file, or there are more than ``MAX_RUNS`` runs.
     """
-    specs = make_specs(maps, seeds, modes, max_steps, plan_time, horizon, trust_code, deadline)
+    specs = make_specs(maps, seeds, modes, max_steps, plan_time, horizon, trust_code, deadline, model)
     out = Path(out)
     log = RunLog(out / "runs.jsonl")
     log.check_file()
@@ -652,7 +661,8 @@ def run_campaign(maps, seeds, modes, out, *, workers: int = 1, scheduler: str | 
         raise CampaignInputError(str(exc)) from None
     try:
         return _run_locked(specs, out, log, workers, scheduler, client, progress, on_record, note,
-                           dict(max_steps=max_steps, plan_time=plan_time, horizon=horizon, deadline=deadline))
+                           dict(max_steps=max_steps, plan_time=plan_time, horizon=horizon, deadline=deadline,
+                                **({"model": str(model)} if model is not None else {})))
     finally:
         lock.release()
 

@@ -141,7 +141,7 @@ def _checked(platform, map_path, invariant: bool = True):
 def _load_inputs(args, invariant: bool = True, out_folder: bool = True):
     """Everything the user gave us, validated, before any output is written (with the map's [guard] invariant
     file unless ``invariant`` is False; ``--out`` a folder, or a file unless ``out_folder``)."""
-    from .io import load_model_with_extras, model_eps_x
+    from .io import load_replacement
     from .systems import load_scenario, make_platform, with_deadline
 
     _check_common(args)
@@ -152,13 +152,10 @@ def _load_inputs(args, invariant: bool = True, out_folder: bool = True):
                                  getattr(args, "deadline", None))
     except ValueError as exc:
         raise InputError(str(exc)) from None
-    n_x, n_u = scenario.state_box.dim, scenario.control_box.dim
     model, eps_x = None, None
     try:
         if args.model is not None:
-            model, extras = load_model_with_extras(args.model)
-            model.check_io(n_x, n_u, where=f"{args.model}")
-            eps_x = model_eps_x(args.model, extras, scenario.state_box)
+            model, eps_x = load_replacement(args.model, scenario.state_box, scenario.control_box.dim)
         overrides = {"time_limit": args.plan_time}
         platform = make_platform(scenario, model, eps_x, planner=overrides, horizon=args.horizon)
         return _checked(platform, args.map, invariant)
@@ -293,6 +290,7 @@ def _modes(text: str) -> list[str]:
 
 def cmd_campaign(args) -> int:
     from .campaign import MAX_RUNS, CampaignInputError, RunLog, count_runs, run_campaign, too_many_runs
+    from .io import load_replacement
     from .systems import load_scenario, make_platform
 
     modes = _modes(args.disturbance)
@@ -309,10 +307,12 @@ def cmd_campaign(args) -> int:
         RunLog(out / "runs.jsonl").check_file()
     except CampaignInputError as exc:
         raise InputError(str(exc)) from None
-    for m in args.maps:  # every map is checked before anything runs or is written
+    for m in args.maps:  # every map (with the --model file, when given) is checked before anything runs or is written
         try:
-            _checked(make_platform(load_scenario(m, trust_code=args.trust_code),
-                                   planner={"time_limit": args.plan_time}, horizon=args.horizon), m)
+            sc = load_scenario(m, trust_code=args.trust_code)
+            net, eps_x = ((None, None) if args.model is None else
+                          load_replacement(args.model, sc.state_box, sc.control_box.dim))
+            _checked(make_platform(sc, net, eps_x, planner={"time_limit": args.plan_time}, horizon=args.horizon), m)
         except ValueError as exc:
             raise InputError(str(exc)) from None
     if args.scheduler is not None:
@@ -336,7 +336,8 @@ def cmd_campaign(args) -> int:
     try:
         s = run_campaign(args.maps, range(args.seeds), modes, out, workers=args.workers, scheduler=args.scheduler,
                          max_steps=args.max_steps, plan_time=args.plan_time, horizon=args.horizon,
-                         deadline=args.deadline, progress=not args.quiet, trust_code=args.trust_code, note=_note)
+                         deadline=args.deadline, progress=not args.quiet, trust_code=args.trust_code, note=_note,
+                         model=args.model)
     except CampaignInputError as exc:   # another campaign holds the folder: nothing was written
         raise InputError(str(exc)) from None
     finally:
@@ -440,7 +441,7 @@ def cmd_invariant(args) -> int:
                          f"a name ending in .npz")
     # the map may already name the file this command makes: its [guard] invariant is not read here; its [model]
     # dynamics (the true system, code) is never used here, so it is neither required to be trusted nor imported
-    from .io import load_model_with_extras, model_eps_x
+    from .io import load_replacement
     from .systems import load_scenario, make_platform
 
     _check_common(args)
@@ -454,9 +455,7 @@ def cmd_invariant(args) -> int:
     try:
         model, eps_x = None, None
         if args.model is not None:
-            model, extras = load_model_with_extras(args.model)
-            model.check_io(n_x, n_u, where=f"{args.model}")
-            eps_x = model_eps_x(args.model, extras, sc.state_box)
+            model, eps_x = load_replacement(args.model, sc.state_box, n_u)
         platform = _checked(make_platform(sc, model, eps_x), args.map, invariant=False)
     except ValueError as exc:
         raise InputError(str(exc)) from None
@@ -864,6 +863,9 @@ def _add_campaign(sub) -> None:
     ca.add_argument("--trust-code", action="store_true",
                     help="allow the maps' [model] dynamics to be imported, here and in every worker (see "
                          "plan-and-track --trust-code)")
+    ca.add_argument("--model", metavar="FILE", help="network file replacing every map's own (as for plan-and-track "
+                    "--model: .npz, .pt/.pth or .onnx, checked against each map before any run); part of each "
+                    "run's digest")
     ca.set_defaults(func=cmd_campaign)
 
 

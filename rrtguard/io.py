@@ -84,6 +84,14 @@ def model_eps_x(path, extras: dict, state_box: Box) -> np.ndarray | None:
     return eps
 
 
+def load_replacement(path, state_box: Box, n_u: int) -> tuple[ReluMLP, np.ndarray | None]:
+    """A model file replacing a map's own network (``--model``): the network, its input and output sizes checked
+    against the map's n_x + n_u -> n_x, and the file's eps_x (None when it has none); a ValueError naming the file."""
+    model, extras = load_model_with_extras(path)
+    model.check_io(state_box.dim, n_u, where=f"{path}")
+    return model, model_eps_x(path, extras, state_box)
+
+
 # -- .npz -----------------------------------------------------------------------------------------
 
 def load_npz(path) -> tuple[ReluMLP, dict[str, np.ndarray]]:

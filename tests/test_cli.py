@@ -176,3 +176,31 @@ def test_campaign_deadline_is_part_of_the_runs_digest_only_when_given():
     a, = make_specs([str(ROBOT_MAZE)], [0], ["uniform"])
     b, = make_specs([str(ROBOT_MAZE)], [0], ["uniform"], deadline=0.02)
     assert "deadline" not in a.options and b.options["deadline"] == 0.02
+
+
+def test_campaign_model_replaces_every_maps_net_and_is_in_the_digest(tmp_path):
+    """campaign --model: a file of the wrong shape is one line and exit 2 before any run; the robot's own net saved
+    to a file runs and reaches, and so does the same function with other weights; each run's digest is its own."""
+    from rrtguard.model import robot_net
+
+    bad = ReluMLP([(np.ones((3, 5)), np.zeros(3)), (np.ones((3, 3)), np.zeros(3))])
+    bad.save(tmp_path / "bad.npz")
+    code, _, stderr = run_cli("campaign", str(ROBOT_MAZE), "--model", tmp_path / "bad.npz", "--seeds", "1",
+                              "--disturbance", "uniform", "--workers", "1", "--out", tmp_path / "c0", "--quiet")
+    assert code == 2 and "bad.npz" in stderr and len(stderr.strip().splitlines()) == 1 and "Traceback" not in stderr
+    assert not (tmp_path / "c0").exists()
+
+    def digest(extra, out):
+        assert main(["campaign", str(ROBOT_MAZE), "--seeds", "1", "--disturbance", "uniform", "--workers", "1",
+                     "--out", str(tmp_path / out), "--quiet", *extra]) == 0
+        rec, = [json.loads(line) for line in (tmp_path / out / "runs.jsonl").read_text().splitlines()]
+        assert rec["status"] == "reached"
+        return rec["digest"]
+
+    robot_net().save(tmp_path / "same.npz")
+    (W, b), (W2, b2) = robot_net().layers   # the same function, other weights: ReLU(2 z) = 2 ReLU(z), exactly
+    ReluMLP([(2 * W, 2 * b), (W2 / 2, b2)]).save(tmp_path / "scaled.npz")
+    own = digest([], "c1")
+    same = digest(["--model", str(tmp_path / "same.npz")], "c2")   # the same weights; the option names the file
+    scaled = digest(["--model", str(tmp_path / "scaled.npz")], "c3")
+    assert len({own, same, scaled}) == 3
