@@ -1,8 +1,11 @@
-"""The invariant set's grid rung (``tiers.grid``): its answer is the brute-force best certified one-step plan into C,
-and an answer the deadline cut short competes with it (the lower objective is applied).
+"""The invariant set's grid rung (``tiers.grid``): its answer is the brute-force best certified one-step plan into C
+(found with fewer certificates: its lower bounds never exceed the certified objective), and an answer the deadline
+cut short competes with it (the lower objective is applied).
 
 The k-step set of ``test_invariant_steps`` (a 1-D double integrator with a post)."""
 from __future__ import annotations
+
+import time
 
 import numpy as np
 import pytest
@@ -10,9 +13,9 @@ from test_invariant_steps import EPS_U, EPS_X, EPS_Y, NET, POST, SEP, U, X, comp
 
 from rrtguard.control.certificate import certify_plan
 from rrtguard.control.guard import SafetyGuard
-from rrtguard.control.ladder import Ladder
+from rrtguard.control.ladder import FUTILE, PROBE, Ladder
 from rrtguard.control.tier import Candidate, Tier, objective
-from rrtguard.control.tiers.grid import GRID, GridTier, grid_controls
+from rrtguard.control.tiers.grid import GRID, GridTier, grid_controls, lower_bounds
 
 
 @pytest.fixture(scope="module")
@@ -26,28 +29,57 @@ def test_the_grid_holds_the_sets_controls_and_a_grid_of_u():
     assert len(grid_controls(np.zeros((1, 4)), U.__class__(np.zeros(4), np.ones(4)))) == 1   # 5^4 > 125: its own
 
 
-def test_the_grid_rung_is_the_brute_force_best(guard):
-    """From states of C toward random references: the rung's control is the least objective among the grid's
-    certified one-step plans into C (computed here by the certificate, control by control)."""
-    rng = np.random.default_rng(0)
+def brute_force_check(guard, queries, answer):
+    """For each query: every grid control's lower bound is at most its certified objective, and ``answer(q)`` (the
+    rung's result) is the least certified objective over the grid, computed here control by control."""
+    grid = grid_controls(guard.invariant.controls, guard.problem.control_box)
+    for q in queries:
+        certs = [certify_plan(guard.problem, q.meas, u[None])[0] for u in grid]
+        objs = np.array([objective(guard.problem, q, u[None], [c.box]) if c.ok else np.inf
+                         for u, c in zip(grid, certs, strict=True)])
+        lb = lower_bounds(guard.problem, q, grid)
+        ok = np.isfinite(objs)
+        assert ok.any() and np.all(lb[ok] <= objs[ok]), (lb[ok] - objs[ok]).max()
+        r = answer(q)
+        assert r.ok and r.tier == GRID
+        assert np.isclose(r.objective, objs.min()) and np.allclose(r.u, grid[int(np.argmin(objs))])
+
+
+def _states(guard, rng, n):
     C = guard.invariant
     c_lo, c_hi = C.cells.bounds()
     ids = np.flatnonzero(C.alive)
-    grid = grid_controls(C.controls, U)
-    answered = 0
-    for _ in range(60):
+    for _ in range(n):
         k = ids[rng.integers(ids.size)]
         x = rng.uniform(c_lo[k], c_hi[k])
-        y, ref = x + rng.uniform(-1, 1, 2) * EPS_Y, rng.uniform(X.lower, X.upper)
-        q = guard.query(y, EPS_Y, ref)
-        certs = [certify_plan(guard.problem, q.meas, u[None])[0] for u in grid]
-        best = min((objective(guard.problem, q, u[None], [c.box]), i) for i, (u, c) in enumerate(zip(grid, certs))
-                   if c.ok)
-        r = guard.solve(y, EPS_Y, ref, only=[GRID])
-        assert r.ok and r.tier == GRID
-        assert np.isclose(r.objective, best[0]) and np.allclose(r.u, grid[best[1]])
-        answered += 1
-    assert answered == 60
+        yield x + rng.uniform(-1, 1, x.size) * guard.invariant.eps_y
+
+
+def test_the_grid_rung_is_the_brute_force_best(guard):
+    """From states of C toward random references: the rung's control is the least objective among the grid's
+    certified one-step plans into C, and it certified fewer controls than the grid holds."""
+    rng = np.random.default_rng(0)
+    tier = guard.ladder.tier(GRID)
+    used = []
+
+    def answer(q):
+        r = guard.solve(q.meas.y, EPS_Y, q.x_refs[0], only=[GRID])
+        used.append(tier._used[-1])
+        return r
+
+    brute_force_check(guard, [guard.query(y, EPS_Y, rng.uniform(X.lower, X.upper)) for y in _states(guard, rng, 60)],
+                      answer)
+    assert np.mean(used) < 0.5 * len(tier.controls), used
+
+
+def test_the_grid_rung_filtering_is_the_brute_force_best(guard):
+    """Filtering a random nominal control: the least l1 distance to it among the certified grid controls."""
+    rng = np.random.default_rng(1)
+    qs = []
+    for y in _states(guard, rng, 40):
+        u_nom = rng.uniform(U.lower, U.upper)
+        qs.append(guard.query(y, EPS_Y, u_nominal=u_nom, where="guard.filter"))
+    brute_force_check(guard, qs, lambda q: guard.filter(q.meas.y, EPS_Y, q.u_nom, only=[GRID]))
 
 
 class _Cut(Tier):
@@ -74,3 +106,45 @@ def test_a_cut_answer_competes_with_the_grid(guard, u_cut, grid_wins):
     assert r.ok and alone.ok and cut.ok
     assert r.objective == min(alone.objective, cut.objective)
     assert (r.tier == GRID) == grid_wins, (r.tier, alone.objective, cut.objective)
+
+
+class _Slow(Tier):
+    """A solving rung that the deadline always cuts (it waits for it), or, with ``answer``, answers at once."""
+
+    name = "slow solver"
+
+    def __init__(self):
+        self.calls, self.answer = 0, None
+
+    def try_step(self, problem, q):
+        self.calls += 1
+        if self.answer is not None:
+            yield Candidate(controls=np.atleast_2d(self.answer), message="solver", exact=True)
+            return
+        time.sleep(max(0.0, q.clock.left()))
+        q.clock.check()   # raises DeadlineReached: the runner marks the step cut
+
+
+def test_solving_rungs_that_the_deadline_always_cuts_rest_and_are_probed(guard):
+    """After FUTILE steps on which the deadline cut the solving rung and the grid answered, the steps apply the grid's
+    answer without running it, except every PROBE-th step; once it answers on a probe it runs every step again; a
+    step the grid cannot answer runs the whole ladder."""
+    slow = _Slow()
+    grid = GridTier(grid_controls(guard.invariant.controls, U))
+    ladder = Ladder(guard.problem, [slow, grid], 1)
+    y, ref = np.array([1.0, 0.5]), np.array([2.0, 1.0])
+    alone = Ladder(guard.problem, [grid], 1).run(guard.query(y, EPS_Y, ref))
+    results = [ladder.run(guard.query(y, EPS_Y, ref, deadline=0.05)) for _ in range(40)]
+    assert all(r.ok and r.tier == GRID and r.deadline and r.objective == alone.objective for r in results)
+    assert slow.calls == FUTILE + len([k for k in range(FUTILE + 1, 41) if k % PROBE == 0])
+    rested = [("rest" in r.message) for k, r in enumerate(results, 1) if k > FUTILE]
+    assert rested == [bool(k % PROBE) for k in range(FUTILE + 1, 41)]
+    slow.answer = alone.u   # it answers on the next probe (step 48), and then runs every step
+    more = [ladder.run(guard.query(y, EPS_Y, ref, deadline=0.05)) for _ in range(12)]
+    assert [r.tier for r in more[-4:]] == [slow.name] * 4 and slow.calls == 10 + 1 + 4
+    never = GridTier(np.atleast_2d([1.0]))   # full force at X's far end: never certified
+    slow2 = _Slow()
+    lad2 = Ladder(guard.problem, [slow2, never], 1)
+    lad2._futile = FUTILE   # as if it had rested: the grid has nothing, so the whole ladder runs
+    r = lad2.run(guard.query(np.array([X.upper[0] - 0.05, 1.0]), EPS_Y, ref, deadline=0.05))
+    assert slow2.calls == 1 and not r.ok

@@ -15,7 +15,7 @@ from rrtguard.control.guard import SafetyGuard
 from rrtguard.control.invariant import InvariantSet
 from rrtguard.control.invariant_image import Images
 from rrtguard.learning.car_pwl import car_pwl_net
-from rrtguard.periodic import contains_mod, wrap_point
+from rrtguard.periodic import contains_mod, crosses_seam, wrap_point
 from rrtguard.systems import CarKinematics
 
 CAR = CarKinematics()
@@ -110,6 +110,33 @@ def test_the_full_ladder_near_the_seam(C):
     guard = SafetyGuard(NET, X, U, EPS_X, EPS_U, [POST], invariant=C, deadline=0.05)
     out = _guard_rollouts(C, guard, np.random.default_rng(6), 1, 60)
     assert out["none"] == 0 and out["unsafe"] == 0 and out["outside_box"] == 0 and out["late"] == 0, out
+
+
+def test_the_grid_rung_is_the_brute_force_best_across_the_seam(C):
+    """The grid rung on the wrapped set, from states of C heading about +-pi (measured boxes across the seam among
+    them) toward random references and filtering random controls: its lower bounds (the circular distance in the
+    heading) hold and its answer is the brute-force best."""
+    from test_grid_tier import brute_force_check
+
+    from rrtguard.control.tiers.grid import GRID
+
+    guard = SafetyGuard(NET, X, U, EPS_X, EPS_U, [POST], invariant=C)
+    rng = np.random.default_rng(8)
+    ys = []
+    while len(ys) < 30:
+        near = 0.0015 if len(ys) < 10 else 0.3   # the first ten measured boxes cross the seam
+        x = np.r_[rng.uniform(X.lower[:2], X.upper[:2]), np.pi + rng.uniform(-near, near)]
+        if C.contains(wrap(x)):
+            ys.append(wrap(x + rng.uniform(-1, 1, 3) * EPS_Y))
+    refs = [np.r_[rng.uniform(X.lower[:2], X.upper[:2]), rng.uniform(-np.pi, np.pi)] for _ in ys]
+    brute_force_check(guard, [guard.query(y, EPS_Y, r) for y, r in zip(ys, refs, strict=True)],
+                      lambda q: guard.solve(q.meas.y, EPS_Y, q.x_refs[0], only=[GRID]))
+    u_noms = [rng.uniform(U.lower, U.upper) for _ in ys]
+    brute_force_check(guard, [guard.query(y, EPS_Y, u_nominal=u, where="guard.filter") for y, u in zip(ys, u_noms,
+                                                                                                        strict=True)],
+                      lambda q: guard.filter(q.meas.y, EPS_Y, q.u_nom, only=[GRID]))
+    seam = [crosses_seam(m.lower, m.upper, X, (2,)) for m in (guard.query(y, EPS_Y, refs[0]).meas for y in ys)]
+    assert sum(seam) >= 5, seam
 
 
 class _CarEnv:

@@ -40,6 +40,7 @@ only (``guard``). Exceptions are bugs: a rung that raises ends the step as ``err
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import numbers
 import time
@@ -73,6 +74,9 @@ LOOP_DEADLINE = 0.05
 #: the trust regions' rungs stop at this fraction of the step's deadline: the rest is the exact rungs' (at N > 1
 #: the horizon-1 guard, a millisecond or two), so a step whose regions run long still gets a certified control
 REGION_SHARE = 0.7
+#: resting (``Ladder.run``): after this many steps in a row on which the deadline cut the solving rungs for nothing,
+#: the cheap rungs answer first, and every ``PROBE``-th step runs the whole ladder again
+FUTILE, PROBE = 8, 16
 
 
 @dataclass(frozen=True)
@@ -281,8 +285,10 @@ class Ladder:
         self._cert_s = 5e-4   # a running estimate of one certificate's seconds (the deadline's reserve)
         # a horizon-1 rung that competes with a cut answer (the objectives then compare one box with one box)
         self._competitor = self.horizon == 1 and any(t.competes for t in tiers)
-        # the certificates kept back from the solving rungs: the answer's and the cheap rungs' own (the set's grid)
-        self._reserve = 2 + sum(t.certificates for t in tiers if t.cheap)
+        # the cheap rungs that compute certificates themselves (the set's grid): the deadline keeps their time back
+        self._certifying = [t for t in tiers if t.cheap and t.certificates]
+        self._cheap = {t.name for t in tiers if t.cheap}
+        self._futile, self._steps = 0, 0   # steps in a row the deadline cut the solving rungs for nothing; steps run
 
     def tier(self, name: str) -> Tier:
         """The rung called ``name`` (ValueError listing the names otherwise)."""
@@ -293,10 +299,32 @@ class Ladder:
 
     def run(self, q: Query, *, only=None, full: bool = True) -> GuardResult:
         """The first certified candidate of the rungs in order (``only``: these rung names only; ``full`` False:
-        the trust regions' rungs only), or the step's failure."""
+        the trust regions' rungs only), or the step's failure.
+
+        Resting (horizon 1 with a competing cheap rung, the set's grid): after ``FUTILE`` steps in a row on which the
+        deadline cut the solving rungs and a cheap rung's answer was applied, a step runs the cheap rungs first and
+        applies their answer, except every ``PROBE``-th step, which runs the whole ladder (a solving rung that answers
+        there ends the rest); a step the cheap rungs cannot answer runs the whole ladder in the time left."""
         if q.meas.empty:
             return self._fail(q, Failure("infeasible", q.meas.reason))
-        q.clock.reserve = self._reserve * self._cert_s
+        self._steps += 1
+        if (self._competitor and self._futile >= FUTILE and self._steps % PROBE and only is None and full):
+            r = self._run(q, only, full, rest=True)
+            if r.ok:
+                # marked as cut: the deadline decided which rungs ran
+                return dataclasses.replace(r, deadline=True, message=f"{r.message} (the solving rungs rest: the "
+                                           f"deadline cut them without an answer on {self._futile} steps in a row)")
+        r = self._run(q, only, full)
+        if self._competitor and only is None and full and r.ok:
+            if r.tier not in self._cheap:
+                self._futile = 0   # a solving rung answered
+            elif q.clock.cut:
+                self._futile += 1  # they ran into the deadline and a cheap rung answered (not: a step across the seam)
+        return r
+
+    def _run(self, q: Query, only, full: bool, rest: bool = False) -> GuardResult:
+        # kept back from the solving rungs: the answer's certificates and the cheap rungs' own
+        q.clock.reserve = (2 + sum(t.certificates for t in self._certifying)) * self._cert_s
         last: Failure | None = None
         decided: Failure | None = None
         skipped = []
@@ -304,7 +332,7 @@ class Ladder:
         seam = bool(p.periodic) and crosses_seam(q.meas.lower, q.meas.upper, p.state_box, p.periodic)
         held = None   # a solving rung's answer the deadline cut short: a competing rung may still beat it
         for tier in self.tiers:
-            if not _applies(tier, only, full, seam, held):
+            if not _applies(tier, only, full, seam or rest, held):
                 continue
             q.clock.share = tier.share
             left = None if tier.cheap else q.clock.left()
@@ -333,7 +361,7 @@ class Ladder:
                     decided = fail   # an exact rung finished: its verdict stands, whatever the deadline cut before
         if held is not None:
             return held
-        return self._fail(q, decided or self._verdict(q, last, skipped, seam))
+        return self._fail(q, decided or self._verdict(q, last, skipped, seam and not rest))
 
     def _weigh(self, tier: Tier, result: GuardResult, held: GuardResult | None):
         """(the answer to hold, the step's answer or None) after ``tier`` certified ``result``: against a held answer

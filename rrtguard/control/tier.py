@@ -136,7 +136,8 @@ class Tier:
     horizon-1 rungs of a longer guard: their control is certified for one step); ``share``: the fraction of the
     step's deadline by which it must be done (the trust regions leave the rest to the exact rungs); ``competes``:
     its best candidate is weighed against a solving rung's answer that the deadline cut short (``ladder``);
-    ``certificates``: how many certificates a cheap rung computes itself (the deadline keeps their time back)."""
+    ``certificates``: how many certificates a cheap rung computes itself, read each step (the deadline keeps their
+    time back; the grid rung says what its recent steps needed)."""
 
     name: str = ""
     cheap: bool = False

@@ -5,14 +5,20 @@ car's) has tight certified boxes exactly there (``increments``).  This rung cert
 control from the step's input set -- B_1 inside X, off every obstacle and, as a plan's last box, inside C
 (``certificate``) -- and proposes the certified ones by the step's objective (``tier.objective``: toward the
 reference, or toward the nominal control), best first.  A plan of one step that ends in C is a plan of the k-step
-theorem (README, "Safe for good"), so the next step has C's witnesses again.  No solver: a certificate per grid
-control, so it runs after the deadline too (``cheap``), and where the MILP of a large net cannot answer in time
-(the hand-built car net's 191 neurons) the step still moves toward its reference instead of only along a witness.
-It is not eq. (mip)'s optimum over U: the exact rungs, when they answer in time, come first; when the deadline cut
-them short with a solver's incumbent, this rung's best is weighed against it (``competes``) and the lower objective
-is applied.
+theorem (README, "Safe for good"), so the next step has C's witnesses again.  No solver, so it runs after the
+deadline too (``cheap``), and where the MILP of a large net cannot answer in time (the hand-built car net's 191
+neurons) the step still moves toward its reference instead of only along a witness.
+
+Few certificates: each control's objective has a lower bound that costs one batched forward pass
+(``lower_bounds``), so the controls are certified in the order of their bounds and the search stops once the next
+bound exceeds the best certified objective -- the same answer as certifying every control (tests/test_grid_tier.py),
+with a certificate or a few instead of one a control.  It is not eq. (mip)'s optimum over U: the exact rungs, when
+they answer in time, come first; when the deadline cut them short with a solver's incumbent, this rung's best is
+weighed against it (``competes``) and the lower objective is applied.
 """
 from __future__ import annotations
+
+from collections import deque
 
 import numpy as np
 
@@ -20,12 +26,15 @@ from ..certificate import certify_plan
 from ..problem import GuardProblem
 from ..tier import Candidate, Query, Tier, objective
 
-__all__ = ["GridTier", "GRID", "grid_controls", "POINTS"]
+__all__ = ["GridTier", "GRID", "grid_controls", "lower_bounds", "POINTS"]
 
 GRID = "grid controls"
 #: the grid of U the rung adds to the set's own controls: this many points a control dimension (ends included), while
 #: the grid has at most ``MAX_GRID`` points
 POINTS, MAX_GRID = 5, 125
+#: the deadline keeps back the time of the most certificates one of the last ``RECENT`` steps needed
+RECENT = 32
+_TOL = 1e-9   # relative: a bound computed in float64 without outward rounding may exceed the exact one by rounding
 
 
 def grid_controls(set_controls, U) -> np.ndarray:
@@ -42,20 +51,72 @@ def grid_controls(set_controls, U) -> np.ndarray:
     return np.vstack([own, more[new]])
 
 
+def _sample_points(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Points of the box [lo, hi]: its centre and corners (up to 4 dims), else its centre and the middles of its
+    faces."""
+    n, c = lo.size, 0.5 * (lo + hi)
+    if n <= 4:
+        pick = np.array(np.meshgrid(*[(0, 1)] * n, indexing="ij")).reshape(n, -1).T.astype(bool)
+        return np.vstack([c, np.where(pick, hi, lo)])
+    faces = np.repeat(c[None], 2 * n, axis=0)
+    faces[np.arange(n), np.arange(n)] = lo
+    faces[n + np.arange(n), np.arange(n)] = hi
+    return np.vstack([c, faces])
+
+
+def lower_bounds(problem: GuardProblem, q: Query, controls: np.ndarray) -> np.ndarray:
+    """(m,): for each control, a number no larger than ``objective`` on its certified one-step box.
+
+    The certified box B_1 holds f~(x, u) + w for every x of the input set and every |w_d| <= eps_x,d (eq.
+    mip_actual_reachable), so its worst-case distance to the reference in dim d is at least |f~(x, u)_d - r_d| +
+    eps_x,d for each sampled x (``_sample_points``); in a periodic dim a copy of f~(x, u) lies in the normalized box,
+    so the circular distance counts.  Filtering: the objective does not depend on the box, so it is its own bound."""
+    if q.u_nom is not None:
+        return np.abs(controls - q.u_nom) @ problem.u_weights
+    pts = _sample_points(q.meas.lower, q.meas.upper)
+    X = problem.state_box
+    for j in problem.periodic:   # where the net is evaluated (``certificate._periodic_chain`` cuts at the seam)
+        pts[:, j] = X.lower[j] + np.mod(pts[:, j] - X.lower[j], X.width[j])
+    m, k = len(controls), len(pts)
+    f = problem.model.step(np.tile(pts, (m, 1)), np.repeat(controls, k, axis=0)).reshape(m, k, -1)
+    d = np.abs(f - q.x_refs[0])
+    for j in problem.periodic:
+        P = X.width[j]
+        d[..., j] = np.abs(np.mod(f[..., j] - q.x_refs[0][j] + 0.5 * P, P) - 0.5 * P)
+    lb = (d.max(axis=1) + problem.eps_x) @ problem.weights
+    return lb - _TOL * (1.0 + np.abs(lb))
+
+
 class GridTier(Tier):
-    """``controls``: (m, n_u), the set's grid (``InvariantSet.controls``)."""
+    """``controls``: (m, n_u), the set's grid (``InvariantSet.controls``) and more (``grid_controls``)."""
 
     name, cheap, horizon, competes = GRID, True, 1, True
 
     def __init__(self, controls):
         self.controls = np.atleast_2d(np.asarray(controls, dtype=np.float64))
-        self.certificates = len(self.controls)   # one a control: the deadline keeps their time back
+        self._used = deque([len(self.controls)], maxlen=RECENT)   # certificates per step (the first: every control)
+
+    @property
+    def certificates(self) -> int:
+        """The certificates the deadline keeps back for this rung: the most one of the recent steps needed."""
+        return max(self._used)
 
     def try_step(self, problem: GuardProblem, q: Query):
-        scored = []
-        for i, u in enumerate(self.controls):
-            cert = certify_plan(problem, q.meas, u[None])[0]
+        lb = lower_bounds(problem, q, self.controls)
+        order, best, passed, n = np.argsort(lb, kind="stable"), np.inf, [], 0
+        for i in order:
+            if lb[i] > best:   # every later control's objective is at least its bound: none beats the best
+                break
+            n += 1
+            cert = certify_plan(problem, q.meas, self.controls[i][None])[0]
             if cert.ok:
-                scored.append((objective(problem, q, u[None], [cert.box]), i))
-        for _, i in sorted(scored):
-            yield Candidate(controls=self.controls[i][None], message="an invariant set's grid control, one step into C")
+                obj = objective(problem, q, self.controls[i][None], [cert.box])
+                passed.append((obj, int(i)))
+                best = min(best, obj)
+        self._used.append(n)
+        msg = "an invariant set's grid control, one step into C"
+        for _, i in sorted(passed):
+            yield Candidate(controls=self.controls[i][None], message=msg)
+        for i in order[n:]:   # only if the runner's certificate refused all of them (it is the same certificate)
+            if certify_plan(problem, q.meas, self.controls[i][None])[0].ok:
+                yield Candidate(controls=self.controls[i][None], message=msg)
