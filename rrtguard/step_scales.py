@@ -8,7 +8,9 @@ Plain numpy over a ``ReluMLP`` f~ and the boxes X, U; sampled (seeded, so reprod
   dimension's units -- the planner's default clearance for custom systems; ``stopping_steps``, the steps that
   takes -- the planner's default ``hold`` for custom systems;
 * ``control_authority``: how far the control alone moves f~(x, .)_d at a fixed x, the half-width of the interval
-  image of {x} x U (Prop. 2 with a point x), its median over X -- the guard's objective weights use it.
+  image of {x} x U (Prop. 2 with a point x), its median over X -- the guard's objective weights use it;
+  ``control_spread``, the same from sampled controls instead of the interval image (never wider; equal for a net
+  that is affine in u) -- the invariant command's control grid uses it.
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ import numpy as np
 from .boxes import Box
 from .model import ReluMLP
 
-__all__ = ["step_reach", "control_authority", "drift_weights", "stopping_distance", "stopping_extent",
+__all__ = ["step_reach", "control_authority", "control_spread", "drift_weights", "stopping_distance", "stopping_extent",
            "stopping_steps"]
 
 
@@ -40,6 +42,17 @@ def control_authority(model: ReluMLP, state_box: Box, control_box: Box, n: int =
     lo, hi = model.interval_bounds(np.hstack([x, np.broadcast_to(control_box.lower, (n, control_box.dim))]),
                                    np.hstack([x, np.broadcast_to(control_box.upper, (n, control_box.dim))])).output
     return np.median((hi - lo) / 2, axis=0)
+
+
+def control_spread(model: ReluMLP, state_box: Box, control_box: Box, n: int = 256, m: int = 64) -> np.ndarray:
+    """Median over n sampled states x of half the range of f~(x, u)_d over U's corners and m sampled controls, per
+    state dimension: ``control_authority`` without the interval image's overestimate (a net with cancellations, the
+    hand-built car's, moves far less with u than its interval image says); for f~ = A x + B u the same number."""
+    rng = np.random.default_rng(0)
+    x = state_box.sample(rng, n)
+    u = np.vstack([control_box.corners(), control_box.sample(rng, m)])
+    f = model.step(np.repeat(x, len(u), axis=0), np.tile(u, (n, 1))).reshape(n, len(u), -1)
+    return np.median((f.max(axis=1) - f.min(axis=1)) / 2, axis=0)
 
 
 def drift_weights(model: ReluMLP, state_box: Box, control_box: Box) -> np.ndarray:

@@ -59,3 +59,21 @@ def test_the_cli_says_what_the_second_try_gave(capsys):
     assert all(s.count("\n") == 1 and "12 x 12 x 4 x 4" in s and "(p_x, p_y)" in s for s in said[1:])
     assert "kept" in said[1] and "0.010 (1,200 cells cut at the time limit), no more" in said[2]
     assert "past --max-cells" in said[3]
+
+
+def test_the_control_grid_counts_what_u_moves_not_its_interval_image():
+    """``control_spread`` is ``control_authority`` for a net affine in u (the double integrator), and far below it for
+    the hand-built car net, whose interval image over U is loose: the car's default grid is then 3 x 3 at its default
+    cells (the set of the car maze was found with 3 x 3; 5 x 5 would cost the family (25 / 9)^2 times as much)."""
+    from rrtguard.learning.car_pwl import car_pwl_net
+    from rrtguard.step_scales import control_authority, control_spread
+    from rrtguard.systems import CarKinematics
+
+    assert np.allclose(control_spread(NET, X, U), control_authority(NET, X, U))
+    car = car_pwl_net(CarKinematics())
+    Xc, Uc = Box([-50.0, -50.0, -np.pi], [50.0, 50.0, np.pi]), Box([2.0, -0.6], [5.0, 0.6])
+    spread, auth = control_spread(car, Xc, Uc), control_authority(car, Xc, Uc)
+    assert np.all(spread < 0.5 * auth) and np.all(spread > 0)
+    cells = dflt.default_cells(car, Xc, Uc)
+    assert 200_000 < np.prod(cells) < 1.15 * dflt.BUDGET[3]
+    assert dflt.default_controls(car, Xc, Uc, cells) == [3, 3]

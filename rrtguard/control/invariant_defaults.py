@@ -24,10 +24,12 @@ from ..model import ReluMLP
 __all__ = ["default_cells", "default_controls", "default_levels", "obstacle_dims", "polytope_instead", "BUDGET",
            "LEVELS", "STEPS", "MIN_CELLS"]
 
-#: base cells in all, per number of state dimensions
-BUDGET = {1: 128, 2: 1024, 3: 4096, 4: 20_000, 5: 16_384, 6: 15_625}
+#: base cells in all, per number of state dimensions.  3-D: the one 3-state system here, the car with its hand-built
+#: net, needs cells of about 2.5 steps' motion (4,096 cells and 33,440 gave an empty set, 261,612 gave 0.74 of X in
+#: four minutes; README, the car maze), so its budget is 64^3 unrefined
+BUDGET = {1: 128, 2: 1024, 3: 262_144, 4: 20_000, 5: 16_384, 6: 15_625}
 #: boundary refinements, per number of state dimensions
-LEVELS = {1: 3, 2: 2, 3: 1, 4: 1, 5: 0, 6: 0}
+LEVELS = {1: 3, 2: 2, 3: 0, 4: 1, 5: 0, 6: 0}
 STEPS = 10
 MIN_CELLS = 8   # per state dimension (4 in 5-D and up): coarser cells eroded whole sets of systems tried
 
@@ -56,14 +58,14 @@ def default_cells(model: ReluMLP, state_box: Box, control_box: Box, budget: int 
 
 def default_controls(model: ReluMLP, state_box: Box, control_box: Box, cells) -> list[int]:
     """Grid controls per control dim: enough that neighbouring grid controls move the next state by at most about
-    one cell (the control's one-step authority, ``step_scales.control_authority``, against the cell widths), odd,
+    one cell (how far the control moves the next state, ``step_scales.control_spread``, against the cell widths), odd,
     3 or 5 per dimension (3 from three control dims on); 7 for a single control dimension (the family grows as
     m^2)."""
-    from ..step_scales import control_authority
+    from ..step_scales import control_spread
 
     if control_box.dim == 1:
         return [7]
-    auth = np.asarray(control_authority(model, state_box, control_box), float)   # half-width per state dim
+    auth = np.asarray(control_spread(model, state_box, control_box), float)   # half-width per state dim
     width = state_box.width / np.asarray(cells, float)
     need = int(np.ceil(np.max(2 * auth / width))) + 1
     n = min(5 if control_box.dim == 2 else 3, max(3, need + (1 - need % 2)))   # odd: U's centre is one of them;
