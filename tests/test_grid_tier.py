@@ -15,7 +15,7 @@ from rrtguard.control.certificate import certify_plan
 from rrtguard.control.guard import SafetyGuard
 from rrtguard.control.ladder import FUTILE, PROBE, Ladder
 from rrtguard.control.tier import Candidate, Tier, objective
-from rrtguard.control.tiers.grid import GRID, GridTier, grid_controls, lower_bounds
+from rrtguard.control.tiers.grid import GRID, POINTS, GridTier, grid_controls, lower_bounds
 
 
 @pytest.fixture(scope="module")
@@ -148,3 +148,25 @@ def test_solving_rungs_that_the_deadline_always_cuts_rest_and_are_probed(guard):
     lad2._futile = FUTILE   # as if it had rested: the grid has nothing, so the whole ladder runs
     r = lad2.run(guard.query(np.array([X.upper[0] - 0.05, 1.0]), EPS_Y, ref, deadline=0.05))
     assert slow2.calls == 1 and not r.ok
+
+
+def test_without_a_set_the_grid_of_u_is_a_horizon_1_rung_of_one_safe_step():
+    """No invariant set: at N = 1 the ladder still has the grid rung (the grid of U alone), its answer the brute-force
+    best one-step certified control, and past a deadline that cuts every solving rung the step applies it; at N > 1
+    no grid rung (a one-step plan is not a plan there)."""
+    g = SafetyGuard(NET, X, U, EPS_X, EPS_U, [POST], deadline=1e-9)
+    assert GRID in [t.name for t in g.ladder.tiers]
+    assert GRID not in [t.name for t in SafetyGuard(NET, X, U, EPS_X, EPS_U, [POST], horizon=3).ladder.tiers]
+    grid = g.ladder.tier(GRID).controls
+    assert len(grid) == POINTS
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        y, ref = rng.uniform([0.5, -0.5], [2.5, 0.5]), rng.uniform(X.lower, X.upper)
+        r = g.solve(y, EPS_Y, ref)
+        q = g.query(y, EPS_Y, ref)
+        certs = [certify_plan(g.problem, q.meas, u[None])[0] for u in grid]
+        objs = [objective(g.problem, q, u[None], [c.box]) if c.ok else np.inf for u, c in zip(grid, certs, strict=True)]
+        assert r.ok and r.tier == GRID and r.deadline and np.isclose(r.objective, min(objs))
+        x0 = rng.uniform(q.meas.lower, q.meas.upper, (50, 2))
+        x1 = NET.step(x0, np.tile(r.u, (50, 1))) + rng.uniform(-EPS_X, EPS_X, (50, 2))
+        assert np.all((x1 >= r.box.lower) & (x1 <= r.box.upper))

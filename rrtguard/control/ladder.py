@@ -19,7 +19,8 @@ word on.  The rungs, cheapest first:
    follow the N-step MILP (from every state of C they are feasible);
 5. with an invariant set C, its grid controls scored (``tiers.grid``: the one-step plans that end in C, toward
    the reference; no solver, so they run past the deadline; at N = 1 their best also competes with an answer the
-   deadline cut short, and the lower objective is applied); the shifted tail where ``tail="last"`` (the default:
+   deadline cut short, and the lower objective is applied); without a set, at N = 1, a grid of U scored the same
+   way (one safe step); the shifted tail where ``tail="last"`` (the default:
    a fallback when the exact rungs find nothing), then the invariant set's witness, or a safe polytope's linear
    witness (``tiers.fallback``; with a polytope P its faces are rows of every MILP and a check of the
    certificate, so a rung that ignores them proposes, the certificate refuses, and the next rung goes on).  With
@@ -32,7 +33,9 @@ Time: ``deadline`` (seconds per step, None: none) is the runner's.  Each solving
 time limit; an incumbent the deadline stops is certified and applied, marked); once the deadline has passed the
 runner skips to the cheap rungs (grid controls, tail, witness), which need no solver; the solving rungs stop early
 enough to leave them the certificates they compute (``Tier.certificates``, timed as the last steps' certificates),
-so the step's wall time stays within the deadline plus a certificate's time.  The trust regions' rungs stop at
+so the step's wall time stays within the deadline plus a certificate's time.  At N = 1 the solving rungs rest
+while the deadline keeps cutting them for nothing (``Ladder.run``: the grid answers first; every ``PROBE``-th step
+tries them again).  The trust regions' rungs stop at
 ``REGION_SHARE`` of the deadline, so the exact rungs after them (at N > 1 the horizon-1 guard) always get the rest.
 A step the deadline cut is marked (``GuardResult.deadline``); an exact rung that finished still gives the step's
 verdict ("infeasible" is then honest).  A periodic problem whose measured box crosses the seam runs the cheap rungs
@@ -190,18 +193,21 @@ def build_ladder(problem: GuardProblem, options: GuardOptions, horizon: int, inv
         for c in (hint, nominal):
             tiers += region_tiers(RegionSpec(c.name, c.label, c.centre, step, scale=o.wide))
     tiers += _exact_rungs(problem, o, step, horizon, fixed, invariant, one_step)
-    scored, witness = _set_rungs(problem, invariant)
+    scored, witness = _set_rungs(problem, invariant, horizon)
     tiers += scored
     if (o.tail == "last" and horizon > 1) or (k_step and o.tail != "early"):
         tiers.append(ShiftedTailTier(horizon))   # k-step C: the committed rest of a witness, at any horizon
     return tiers + witness
 
 
-def _set_rungs(problem, invariant) -> tuple[list, list]:
+def _set_rungs(problem, invariant, horizon: int) -> tuple[list, list]:
     """The set's rungs: (before the shifted tail, after it) -- an ``InvariantSet``'s grid controls (one step into C,
-    scored) and its witnesses; a safe polytope's linear witness; none without a set."""
+    scored) and its witnesses; a safe polytope's linear witness; without a set, at horizon 1, a grid of U scored the
+    same way (one safe step: where the deadline cuts the MILP of a large net, the step still has a control toward
+    its reference)."""
     if invariant is None:
-        return [], []
+        return ([GridTier(grid_controls(np.zeros((0, problem.n_u)), problem.control_box), in_set=False)]
+                if horizon == 1 else []), []
     if isinstance(invariant, PolytopeSet):
         return [], [PolytopeWitnessTier(invariant)]
     return [GridTier(grid_controls(invariant.controls, problem.control_box))], [WitnessTier(invariant)]

@@ -12,12 +12,15 @@ neurons) the step still moves toward its reference instead of only along a witne
 Few certificates: each control's objective has a lower bound that costs one batched forward pass
 (``lower_bounds``), so the controls are certified in the order of their bounds and the search stops once the next
 bound exceeds the best certified objective -- the same answer as certifying every control (tests/test_grid_tier.py),
-with a certificate or a few instead of one a control.  It is not eq. (mip)'s optimum over U: the exact rungs, when
+with a certificate or a few instead of one a control.  Past the step's deadline it stops after one certificate
+and proposes the best it has.  Without an invariant set (a horizon-1 guard) the same rung scores the grid of U
+alone: one safe step, no promise for the next.  It is not eq. (mip)'s optimum over U: the exact rungs, when
 they answer in time, come first; when the deadline cut them short with a solver's incumbent, this rung's best is
 weighed against it (``competes``) and the lower objective is applied.
 """
 from __future__ import annotations
 
+import time
 from collections import deque
 
 import numpy as np
@@ -41,8 +44,8 @@ def grid_controls(set_controls, U) -> np.ndarray:
     """The set's grid controls (their boxes are the table's, where a net passes the state through), then the points of
     a ``POINTS``-per-dimension grid of U not among them (a finer choice of steering and speed; none past
     ``MAX_GRID``)."""
-    own = np.atleast_2d(np.asarray(set_controls, dtype=np.float64))
     n_u = U.dim
+    own = np.asarray(set_controls, dtype=np.float64).reshape(-1, n_u)
     if POINTS ** n_u > MAX_GRID:
         return own
     axes = [np.linspace(U.lower[j], U.upper[j], POINTS) for j in range(n_u)]
@@ -88,12 +91,15 @@ def lower_bounds(problem: GuardProblem, q: Query, controls: np.ndarray) -> np.nd
 
 
 class GridTier(Tier):
-    """``controls``: (m, n_u), the set's grid (``InvariantSet.controls``) and more (``grid_controls``)."""
+    """``controls``: (m, n_u), the set's grid (``InvariantSet.controls``) and more (``grid_controls``); ``in_set``
+    False: a guard without a set (one safe step, no promise for the next)."""
 
     name, cheap, horizon, competes = GRID, True, 1, True
 
-    def __init__(self, controls):
+    def __init__(self, controls, in_set: bool = True):
         self.controls = np.atleast_2d(np.asarray(controls, dtype=np.float64))
+        self.message = ("an invariant set's grid control, one step into C" if in_set else
+                        "a grid control of U, one certified step (no invariant set)")
         self._used = deque([len(self.controls)], maxlen=RECENT)   # certificates per step (the first: every control)
 
     @property
@@ -102,10 +108,16 @@ class GridTier(Tier):
         return max(self._used)
 
     def try_step(self, problem: GuardProblem, q: Query):
+        if not len(self.controls):
+            return
         lb = lower_bounds(problem, q, self.controls)
         order, best, passed, n = np.argsort(lb, kind="stable"), np.inf, [], 0
+        end = None if q.clock.deadline is None else q.clock.t0 + q.clock.deadline
         for i in order:
             if lb[i] > best:   # every later control's objective is at least its bound: none beats the best
+                break
+            if n and end is not None and time.perf_counter() >= end:
+                q.clock.cut = True   # past the step's deadline: one certificate, then the best found so far
                 break
             n += 1
             cert = certify_plan(problem, q.meas, self.controls[i][None])[0]
@@ -114,9 +126,6 @@ class GridTier(Tier):
                 passed.append((obj, int(i)))
                 best = min(best, obj)
         self._used.append(n)
-        msg = "an invariant set's grid control, one step into C"
-        for _, i in sorted(passed):
+        msg = self.message
+        for _, i in sorted(passed):   # the runner certifies again (the same certificate: the first passes)
             yield Candidate(controls=self.controls[i][None], message=msg)
-        for i in order[n:]:   # only if the runner's certificate refused all of them (it is the same certificate)
-            if certify_plan(problem, q.meas, self.controls[i][None])[0].ok:
-                yield Candidate(controls=self.controls[i][None], message=msg)
