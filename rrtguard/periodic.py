@@ -132,6 +132,18 @@ def crosses_seam(lo, hi, X: Box, periodic) -> bool:
     return any(hi[d] > X.upper[d] or lo[d] < X.lower[d] for d in periodic)
 
 
+def near(value, centre, period):
+    """The copy of ``value`` (moved by whole periods) nearest ``centre``: within half a period of it."""
+    return centre + np.mod(value - centre + 0.5 * period, period) - 0.5 * period
+
+
+def worst_distance(lo, hi, ref, period):
+    """The largest circular distance from ``ref`` to a point of [lo, hi] (a period's circle): half a period when
+    the point opposite ``ref`` lies in it, else the farther end's distance to the copy of ``ref`` nearest the box."""
+    r = near(ref, 0.5 * (lo + hi), period)
+    return np.minimum(np.maximum(np.abs(lo - r), np.abs(hi - r)), 0.5 * period)
+
+
 def nearest_copy(lo, hi, p_lo, p_hi, X: Box, periodic) -> tuple[np.ndarray, np.ndarray]:
     """The bounds of the box [p_lo, p_hi] moved by whole periods (rounded outward) next to the normalized box
     [lo, hi], for intersecting the two: where the two together are narrower than a period only the nearest copy can

@@ -139,6 +139,27 @@ def test_the_grid_rung_is_the_brute_force_best_across_the_seam(C):
     assert sum(seam) >= 5, seam
 
 
+def test_a_reference_across_the_seam_is_near_not_a_turn_away(C):
+    """The car heading just below pi, its reference just past it (written -pi + 0.03), both in C: the step's
+    objective counts the heading error round the circle (0.08 rad, not 2 pi - 0.08) and the guard steers the short
+    way (never right, toward smaller headings), with its full ladder and with the grid alone."""
+    from rrtguard.control.tiers.grid import GRID
+
+    guard = SafetyGuard(NET, X, U, EPS_X, EPS_U, [POST], invariant=C)
+    rng = np.random.default_rng(9)
+    found = 0
+    while found < 5:
+        x = np.r_[rng.uniform(X.lower[:2], X.upper[:2]), np.pi - 0.05]
+        ref = np.r_[x[:2] + [-1.0, 0.0], -np.pi + 0.03]
+        if not (C.contains(x) and C.contains(wrap(ref))):
+            continue
+        found += 1
+        for only in (None, [GRID]):
+            r = guard.solve(x, EPS_Y, ref, only=only)
+            assert r.ok and r.u[1] >= 0, (r.tier, r.u)   # not right, the long way round (-0.6)
+            assert r.objective < 4.0, r.objective   # the heading's term is about 0.1, not 6.2
+
+
 class _CarEnv:
     """A Gymnasium env of the true kinematic car in the square, its heading kept in [-pi, pi); the observation is
     the state plus noise within eps_y."""

@@ -12,7 +12,7 @@ from rrtguard.control.certificate import certify_chain
 from rrtguard.control.problem import GuardProblem
 from rrtguard.learning.car_pwl import car_pwl_net
 from rrtguard.measurement import MeasuredSet
-from rrtguard.periodic import contains_mod, crosses_seam, normalize, wrap_point
+from rrtguard.periodic import contains_mod, crosses_seam, near, normalize, worst_distance, wrap_point
 from rrtguard.systems import CarKinematics
 
 CAR = CarKinematics()
@@ -94,3 +94,32 @@ def test_normalize_and_wrap():
     lo, hi = normalize(np.array([0.0, 0.0, -1.0]), np.array([0.0, 0.0, 6.0]), X, PER)   # wider than the circle
     assert lo[2] == -np.pi and hi[2] == np.pi
     assert np.isclose(wrap_point([0.0, 0.0, 3 * np.pi + 0.1], X, PER)[2], -np.pi + 0.1)
+
+
+@settings(max_examples=200, deadline=None)
+@given(lo=st.floats(-10.0, 10.0), width=st.floats(0.0, 7.0), ref=st.floats(-20.0, 20.0))
+def test_the_worst_distance_round_the_circle_is_the_sampled_maximum(lo, width, ref):
+    """``worst_distance``: the largest circular distance from ref to a point of [lo, lo + width] (sampled densely;
+    the sample's maximum is at most the answer and within one sample step of it); ``near`` is a copy within half a
+    period."""
+    P = 2 * np.pi
+    pts = np.linspace(lo, lo + width, 4001)
+    circ = np.abs(np.mod(pts - ref + np.pi, P) - np.pi)
+    w = worst_distance(lo, lo + width, ref, P)
+    assert circ.max() <= w + 1e-9 and w <= circ.max() + width / 4000 + 1e-9
+    r = near(ref, lo, P)
+    assert abs(r - lo) <= np.pi + 1e-9 and np.isclose(np.mod(r - ref + 1.0, P), 1.0)
+
+
+
+def test_the_objective_measures_a_heading_round_the_circle():
+    """A certified box across the seam (its heading 3.1 to 3.2, past pi) and a reference at -3.1: the heading's term
+    is 0.083 (from 3.1 to 2 pi - 3.1), not the 6.3 the plain difference gives; a dim that does not wrap is unchanged."""
+    from rrtguard.control.tier import Clock, Query, objective
+
+    meas = MeasuredSet([0.0, 0.0, 3.15], [0.1, 0.1, 0.05], X, periodic=PER)
+    q = Query(meas=meas, x_refs=np.array([[0.0, 0.0, -3.1]]), clock=Clock(0.0, None))
+    box = Box([-0.2, -0.2, 3.1], [0.2, 0.2, 3.2])
+    wraps = objective(_problem(), q, np.zeros((1, 2)), [box])
+    plain = objective(_problem(periodic=()), q, np.zeros((1, 2)), [box])
+    assert np.isclose(wraps, 0.4 + (2 * np.pi - 3.1) - 3.1) and np.isclose(plain, 0.4 + 6.3)

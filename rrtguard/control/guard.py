@@ -26,6 +26,7 @@ from ..boxes import Box, as_vector
 from ..limits import check_horizon
 from ..measurement import MeasuredSet
 from ..model import ReluMLP
+from ..periodic import near
 from .backends import DEFAULT_TIME_LIMIT, backend_names
 from .certificate import certify_plan
 from .increments import cached_table
@@ -167,6 +168,13 @@ class SafetyGuard:
             x_refs = np.zeros((self.horizon, self.n_x))
         else:
             u_nom, x_refs = None, self._x_refs(x_ref, where)
+            if self.problem.periodic and not meas.empty:
+                # a heading's reference: its copy nearest the measured box (the MILP's boxes live in X as it is, and
+                # its distance is not round the circle)
+                x_refs = np.array(x_refs)
+                c = 0.5 * (meas.lower + meas.upper)
+                for j in self.problem.periodic:
+                    x_refs[:, j] = near(x_refs[:, j], c[j], self.state_box.width[j])
         if deadline is None:
             deadline = self.options.deadline
         elif isinstance(deadline, bool) or not (isinstance(deadline, (int, float)) and 0 < deadline < np.inf):

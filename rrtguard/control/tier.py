@@ -27,6 +27,7 @@ import numpy as np
 
 from ..boxes import Box
 from ..measurement import MeasuredSet
+from ..periodic import worst_distance
 from .problem import GuardProblem
 
 __all__ = ["Query", "Candidate", "Failure", "Tier", "Clock", "DeadlineReached", "objective"]
@@ -153,8 +154,15 @@ class Tier:
 def objective(problem: GuardProblem, q: Query, controls, boxes) -> float:
     """The step's objective on certified boxes: ``solve``'s weighted worst-case l1 distance of each box to its
     reference, summed over the horizon's boxes (eq. mip_objective; a k-step witness may hold more boxes than
-    references), or ``filter``'s weighted l1 distance of the first control to the nominal one."""
+    references; in a periodic dim the distance round the circle, ``periodic.worst_distance``), or ``filter``'s
+    weighted l1 distance of the first control to the nominal one."""
     if q.u_nom is not None:
         return float(np.dot(problem.u_weights, np.abs(np.asarray(controls)[0] - q.u_nom)))
-    return float(sum(np.dot(problem.weights, np.maximum(np.abs(b.lower - xr), np.abs(b.upper - xr)))
-                     for b, xr in zip(boxes[:len(q.x_refs)], q.x_refs[:len(boxes)], strict=True)))
+    X = problem.state_box
+    total = 0.0
+    for b, xr in zip(boxes[:len(q.x_refs)], q.x_refs[:len(boxes)], strict=True):
+        d = np.maximum(np.abs(b.lower - xr), np.abs(b.upper - xr))
+        for j in problem.periodic:   # a heading: the distance round the circle (a box across the seam is not far)
+            d[j] = worst_distance(b.lower[j], b.upper[j], xr[j], X.width[j])
+        total += float(np.dot(problem.weights, d))
+    return total

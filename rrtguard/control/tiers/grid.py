@@ -25,6 +25,7 @@ from collections import deque
 
 import numpy as np
 
+from ...periodic import near
 from ..certificate import certify_plan
 from ..problem import GuardProblem
 from ..tier import Candidate, Query, Tier, objective
@@ -73,7 +74,8 @@ def lower_bounds(problem: GuardProblem, q: Query, controls: np.ndarray) -> np.nd
     The certified box B_1 holds f~(x, u) + w for every x of the input set and every |w_d| <= eps_x,d (eq.
     mip_actual_reachable), so its worst-case distance to the reference in dim d is at least |f~(x, u)_d - r_d| +
     eps_x,d for each sampled x (``_sample_points``); in a periodic dim a copy of f~(x, u) lies in the normalized box,
-    so the circular distance counts.  Filtering: the objective does not depend on the box, so it is its own bound."""
+    and ``objective`` measures round the circle, so the circular distance counts (at most half the period).
+    Filtering: the objective does not depend on the box, so it is its own bound."""
     if q.u_nom is not None:
         return np.abs(controls - q.u_nom) @ problem.u_weights
     pts = _sample_points(q.meas.lower, q.meas.upper)
@@ -84,9 +86,11 @@ def lower_bounds(problem: GuardProblem, q: Query, controls: np.ndarray) -> np.nd
     f = problem.model.step(np.tile(pts, (m, 1)), np.repeat(controls, k, axis=0)).reshape(m, k, -1)
     d = np.abs(f - q.x_refs[0])
     for j in problem.periodic:
-        P = X.width[j]
-        d[..., j] = np.abs(np.mod(f[..., j] - q.x_refs[0][j] + 0.5 * P, P) - 0.5 * P)
-    lb = (d.max(axis=1) + problem.eps_x) @ problem.weights
+        d[..., j] = np.abs(near(f[..., j], q.x_refs[0][j], X.width[j]) - q.x_refs[0][j])
+    d = d.max(axis=1) + problem.eps_x
+    for j in problem.periodic:   # no point of a circle is farther than half its period
+        d[:, j] = np.minimum(d[:, j], 0.5 * X.width[j])
+    lb = d @ problem.weights
     return lb - _TOL * (1.0 + np.abs(lb))
 
 
