@@ -25,7 +25,7 @@ from collections import deque
 
 import numpy as np
 
-from ...periodic import near
+from ...periodic import near, wrap_point
 from ..certificate import certify_plan
 from ..problem import GuardProblem
 from ..tier import Candidate, Query, Tier, objective
@@ -78,10 +78,9 @@ def lower_bounds(problem: GuardProblem, q: Query, controls: np.ndarray) -> np.nd
     Filtering: the objective does not depend on the box, so it is its own bound."""
     if q.u_nom is not None:
         return np.abs(controls - q.u_nom) @ problem.u_weights
-    pts = _sample_points(q.meas.lower, q.meas.upper)
     X = problem.state_box
-    for j in problem.periodic:   # where the net is evaluated (``certificate._periodic_chain`` cuts at the seam)
-        pts[:, j] = X.lower[j] + np.mod(pts[:, j] - X.lower[j], X.width[j])
+    # wrapped into X's range: where the net is evaluated (``certificate._periodic_chain`` cuts at the seam)
+    pts = wrap_point(_sample_points(q.meas.lower, q.meas.upper), X, problem.periodic)
     m, k = len(controls), len(pts)
     f = problem.model.step(np.tile(pts, (m, 1)), np.repeat(controls, k, axis=0)).reshape(m, k, -1)
     d = np.abs(f - q.x_refs[0])
@@ -130,6 +129,5 @@ class GridTier(Tier):
                 passed.append((obj, int(i)))
                 best = min(best, obj)
         self._used.append(n)
-        msg = self.message
         for _, i in sorted(passed):   # the runner certifies again (the same certificate: the first passes)
-            yield Candidate(controls=self.controls[i][None], message=msg)
+            yield Candidate(controls=self.controls[i][None], message=self.message)
